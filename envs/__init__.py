@@ -1,0 +1,48 @@
+"""Multi-task environments of the DTS-Infer paper, imported as ``sb3_dtsinfer.envs``.
+
+Importing this package registers with gymnasium (each with a 200-step time limit):
+
+- ``MultiTaskCheetahVel-v0``: Half-Cheetah running at a hidden target velocity
+- ``MultiTaskCheetahFwdBack-v0``: Half-Cheetah running forward or backward
+- ``MultiTaskAntGoal-v0``: Ant walking to a hidden goal on a disk of radius 3
+- ``MultiTaskPointNav-v0``: 2-D point navigation to a hidden goal in ``[-1, 1]^2``
+
+All accept ``n_train_tasks``, ``n_test_tasks``, ``task_seed`` and ``oracle`` in ``gym.make``.
+"""
+
+from gymnasium.envs.registration import register, registry
+
+from .ant import AntGoalEnv
+from .base import GoalTaskMixin, MultiTaskMixin, Task
+from .cheetah import HalfCheetahFwdBackEnv, HalfCheetahVelEnv
+from .point import PointNavEnv
+from .wrappers import GaussianObservationNoise, ObservationDropout, RandomStrideObservationNoise
+
+#: Episode length of every family (PEARL's and the paper's).
+MAX_EPISODE_STEPS = 200
+
+ENV_IDS: dict[str, str] = {
+    "MultiTaskCheetahVel-v0": f"{__name__}.cheetah:HalfCheetahVelEnv",
+    "MultiTaskCheetahFwdBack-v0": f"{__name__}.cheetah:HalfCheetahFwdBackEnv",
+    "MultiTaskAntGoal-v0": f"{__name__}.ant:AntGoalEnv",
+    "MultiTaskPointNav-v0": f"{__name__}.point:PointNavEnv",
+}
+
+for _env_id, _entry_point in ENV_IDS.items():
+    if _env_id not in registry:
+        register(id=_env_id, entry_point=_entry_point, max_episode_steps=MAX_EPISODE_STEPS)
+
+__all__ = [
+    "ENV_IDS",
+    "MAX_EPISODE_STEPS",
+    "AntGoalEnv",
+    "GaussianObservationNoise",
+    "GoalTaskMixin",
+    "HalfCheetahFwdBackEnv",
+    "HalfCheetahVelEnv",
+    "MultiTaskMixin",
+    "ObservationDropout",
+    "PointNavEnv",
+    "RandomStrideObservationNoise",
+    "Task",
+]

@@ -1,0 +1,94 @@
+"""Ant-Goal: walk to a hidden goal on a disk of radius 3."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium.envs.mujoco.ant_v5 import AntEnv
+
+from .base import GoalTaskMixin, Task
+
+#: Goals lie on a disk of this radius around the origin.
+GOAL_RADIUS = 3.0
+#: Weight of the control cost ``sum(a^2)`` (PEARL's ant-goal).
+ANT_CTRL_COST = 0.1
+#: Weight of the contact cost ``sum(clip(cfrc_ext, -1, 1)^2)``.
+ANT_CONTACT_COST = 0.5e-3
+
+
+class AntGoalEnv(GoalTaskMixin, AntEnv):
+    """gymnasium's Ant-v5 (frame skip 5, dt 0.05) walking to a hidden goal; it never terminates.
+
+    - observation: ``qpos`` (15, torso x/y included: the reward depends on them) + ``qvel`` (14) = 29 dims;
+      ``include_cfrc_ext_in_observation=True`` appends the clipped contact forces (78 more) as in Ant-v5
+    - reward: ``-L1(torso_xy - goal) - 0.1 * sum(a^2) - 0.5e-3 * sum(clip(cfrc_ext, -1, 1)^2)``, no survive bonus;
+      ``torso_xy = qpos[:2]`` (the free joint of the torso)
+    - task: ``{"goal": (x, y)}``, angle ``U[0, 2 pi)``, radius ``3 * sqrt(U[0, 1])`` (uniform on the disk)
+    - default splits: 150 train / 30 test tasks (PEARL)
+
+    :param n_train_tasks: size of the train split
+    :param n_test_tasks: size of the test split
+    :param task_seed: seed of both splits
+    :param oracle: append the goal to the observation
+    :param include_cfrc_ext_in_observation: append the contact forces to the observation
+    :param reset_noise_scale: scale of the initial-state noise (Ant-v5's)
+    :param render_mode: gymnasium render mode
+    :param mujoco_kwargs: further keyword arguments of gymnasium's ``MujocoEnv``
+    """
+
+    default_n_train_tasks = 150
+    default_n_test_tasks = 30
+
+    def __init__(
+        self,
+        n_train_tasks: int | None = None,
+        n_test_tasks: int | None = None,
+        task_seed: int = 0,
+        oracle: bool = False,
+        include_cfrc_ext_in_observation: bool = False,
+        reset_noise_scale: float = 0.1,
+        render_mode: str | None = None,
+        **mujoco_kwargs: Any,
+    ) -> None:
+        AntEnv.__init__(
+            self,
+            healthy_reward=0.0,
+            terminate_when_unhealthy=False,
+            exclude_current_positions_from_observation=False,
+            include_cfrc_ext_in_observation=include_cfrc_ext_in_observation,
+            reset_noise_scale=reset_noise_scale,
+            render_mode=render_mode,
+            **mujoco_kwargs,
+        )
+        self._init_tasks(n_train_tasks, n_test_tasks, task_seed, oracle)
+
+    def sample_tasks(self, n_tasks: int, rng: np.random.Generator) -> list[Task]:
+        angles = rng.uniform(0.0, 2.0 * np.pi, size=n_tasks)
+        radii = GOAL_RADIUS * np.sqrt(rng.uniform(0.0, 1.0, size=n_tasks))
+        return [{"goal": (float(r * np.cos(a)), float(r * np.sin(a)))} for a, r in zip(angles, radii, strict=True)]
+
+    def _get_obs(self) -> np.ndarray:
+        return self._with_oracle(AntEnv._get_obs(self))
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        self._begin_episode(options)
+        return AntEnv.reset(self, seed=seed, options=options)
+
+    def _get_reset_info(self) -> dict[str, Any]:
+        return {"task": dict(self._task)}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        self.do_simulation(action, self.frame_skip)
+        goal_reward = -float(np.sum(np.abs(self.data.qpos[:2] - self._task_array)))
+        ctrl_cost = ANT_CTRL_COST * float(np.sum(np.square(action)))
+        contact_cost = ANT_CONTACT_COST * float(np.sum(np.square(np.clip(self.data.cfrc_ext, -1.0, 1.0))))
+        info = {
+            "task": dict(self._task),
+            "reward_goal": goal_reward,
+            "reward_ctrl": -ctrl_cost,
+            "reward_contact": -contact_cost,
+        }
+        if self.render_mode == "human":
+            self.render()
+        return self._get_obs(), goal_reward - ctrl_cost - contact_cost, False, False, info

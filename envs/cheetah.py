@@ -1,0 +1,133 @@
+"""Half-Cheetah task families: target velocity (Cheetah-Vel) and running direction (Cheetah-Fwd-Back)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
+
+from .base import MultiTaskMixin, Task
+
+#: Weight of the control cost ``sum(a^2)`` in both cheetah rewards (PEARL).
+CHEETAH_CTRL_COST = 0.05
+#: Target velocities are drawn from ``U[0, MAX_VELOCITY]``.
+MAX_VELOCITY = 3.0
+
+
+class _MultiTaskHalfCheetah(MultiTaskMixin, HalfCheetahEnv):
+    """gymnasium's HalfCheetah-v5 (frame skip 5, dt 0.05, 17-dim observation ``qpos[1:] + qvel``) with a task.
+
+    The reward is ``task_reward(v_x) - 0.05 * sum(a^2)`` with ``v_x = (x_after - x_before) / dt``; episodes never
+    terminate (the 200-step limit comes from the registration).
+    """
+
+    task_dim = 1
+
+    def __init__(
+        self,
+        n_train_tasks: int | None = None,
+        n_test_tasks: int | None = None,
+        task_seed: int = 0,
+        oracle: bool = False,
+        reset_noise_scale: float = 0.1,
+        render_mode: str | None = None,
+        **mujoco_kwargs: Any,
+    ) -> None:
+        HalfCheetahEnv.__init__(self, reset_noise_scale=reset_noise_scale, render_mode=render_mode, **mujoco_kwargs)
+        self._init_tasks(n_train_tasks, n_test_tasks, task_seed, oracle)
+
+    def task_reward(self, x_velocity: float) -> float:
+        """The task-dependent part of the reward."""
+        raise NotImplementedError
+
+    def _get_obs(self) -> np.ndarray:
+        return self._with_oracle(HalfCheetahEnv._get_obs(self))
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        self._begin_episode(options)
+        return HalfCheetahEnv.reset(self, seed=seed, options=options)
+
+    def _get_reset_info(self) -> dict[str, Any]:
+        return {"task": dict(self._task)}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        x_before = self.data.qpos[0]
+        self.do_simulation(action, self.frame_skip)
+        x_velocity = (self.data.qpos[0] - x_before) / self.dt
+        task_reward = self.task_reward(x_velocity)
+        ctrl_cost = CHEETAH_CTRL_COST * float(np.sum(np.square(action)))
+        info = {
+            "task": dict(self._task),
+            "x_velocity": x_velocity,
+            "reward_task": task_reward,
+            "reward_ctrl": -ctrl_cost,
+        }
+        if self.render_mode == "human":
+            self.render()
+        return self._get_obs(), task_reward - ctrl_cost, False, False, info
+
+
+class HalfCheetahVelEnv(_MultiTaskHalfCheetah):
+    """Run at a hidden target velocity: reward ``-|v_x - v_goal| - 0.05 * sum(a^2)``, ``v_goal ~ U[0, 3]``.
+
+    Task: ``{"velocity": v_goal}``. Default splits: 100 train / 30 test tasks (PEARL).
+
+    :param n_train_tasks: size of the train split
+    :param n_test_tasks: size of the test split
+    :param task_seed: seed of both splits
+    :param oracle: append ``v_goal`` to the observation
+    :param reset_noise_scale: scale of the initial-state noise (HalfCheetah-v5's)
+    :param render_mode: gymnasium render mode
+    :param mujoco_kwargs: further keyword arguments of gymnasium's ``MujocoEnv`` (camera settings, ...)
+    """
+
+    task_keys = ("velocity",)
+    default_n_train_tasks = 100
+    default_n_test_tasks = 30
+
+    def sample_tasks(self, n_tasks: int, rng: np.random.Generator) -> list[Task]:
+        return [{"velocity": float(v)} for v in rng.uniform(0.0, MAX_VELOCITY, size=n_tasks)]
+
+    def task_reward(self, x_velocity: float) -> float:
+        return -abs(x_velocity - self._task["velocity"])
+
+
+class HalfCheetahFwdBackEnv(_MultiTaskHalfCheetah):
+    """Run forward or backward: reward ``dir * v_x - 0.05 * sum(a^2)``, ``dir in {-1, +1}``.
+
+    Task: ``{"direction": +1 or -1}``. The family has only these two tasks, so the train and test splits are both
+    ``[{"direction": 1}, {"direction": -1}]``; ``n_train_tasks`` / ``n_test_tasks`` other than 2 are rejected.
+
+    :param n_train_tasks: must be ``None`` or 2
+    :param n_test_tasks: must be ``None`` or 2
+    :param task_seed: accepted for a uniform API; the splits do not depend on it
+    :param oracle: append ``dir`` to the observation
+    :param reset_noise_scale: scale of the initial-state noise (HalfCheetah-v5's)
+    :param render_mode: gymnasium render mode
+    :param mujoco_kwargs: further keyword arguments of gymnasium's ``MujocoEnv``
+    """
+
+    task_keys = ("direction",)
+    default_n_train_tasks = 2
+    default_n_test_tasks = 2
+
+    def sample_tasks(self, n_tasks: int, rng: np.random.Generator) -> list[Task]:
+        return [{"direction": float(d)} for d in rng.choice([-1.0, 1.0], size=n_tasks)]
+
+    def _make_splits(self, n_train: int, n_test: int, rng: np.random.Generator) -> tuple[list[Task], list[Task]]:
+        if n_train != 2 or n_test != 2:
+            raise ValueError(
+                f"Cheetah-Fwd-Back has exactly two tasks, got n_train_tasks={n_train}, n_test_tasks={n_test}"
+            )
+        both = [{"direction": 1.0}, {"direction": -1.0}]
+        return both, [dict(task) for task in both]
+
+    def _normalise_task(self, task: Task) -> Task:
+        direction = float(task["direction"])
+        if direction not in (-1.0, 1.0):
+            raise ValueError(f"direction must be +1 or -1, got {task['direction']!r}")
+        return {"direction": direction}
+
+    def task_reward(self, x_velocity: float) -> float:
+        return self._task["direction"] * x_velocity

@@ -1,0 +1,108 @@
+"""2-D point navigation (the paper's navigation task, PEARL's point robot with a dense reward)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from .base import GoalTaskMixin, Task
+
+#: Largest move per step along each axis.
+MAX_STEP = 0.1
+#: Goals are drawn uniformly from ``[-GOAL_RANGE, GOAL_RANGE]^2``.
+GOAL_RANGE = 1.0
+
+
+class PointNavEnv(GoalTaskMixin, gym.Env):
+    """A point in the plane that must reach a hidden goal.
+
+    - observation: the point's position ``(x, y)`` (``float32``), plus the goal with ``oracle=True``
+    - action: a displacement in ``[-0.1, 0.1]^2``; ``p += a``
+    - reward: ``-||p - goal||^2`` after the move
+    - start: the origin, every episode (the first observation is the same whatever the task)
+    - task: ``{"goal": (x, y)}`` with ``goal ~ U[-1, 1]^2``
+
+    :param n_train_tasks: size of the train split (default 80, PEARL's point robot)
+    :param n_test_tasks: size of the test split (default 20)
+    :param task_seed: seed of both splits
+    :param oracle: append the goal to the observation
+    :param render_mode: ``None`` or ``"rgb_array"`` (a top view: goal in red, point and its path in blue)
+    """
+
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 20}
+    default_n_train_tasks = 80
+    default_n_test_tasks = 20
+
+    def __init__(
+        self,
+        n_train_tasks: int | None = None,
+        n_test_tasks: int | None = None,
+        task_seed: int = 0,
+        oracle: bool = False,
+        render_mode: str | None = None,
+    ) -> None:
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        self.action_space = spaces.Box(-MAX_STEP, MAX_STEP, shape=(2,), dtype=np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float32)
+        self._init_tasks(n_train_tasks, n_test_tasks, task_seed, oracle)
+        self._position = np.zeros(2, dtype=np.float64)
+        self._path: list[np.ndarray] = []
+
+    def sample_tasks(self, n_tasks: int, rng: np.random.Generator) -> list[Task]:
+        goals = rng.uniform(-GOAL_RANGE, GOAL_RANGE, size=(n_tasks, 2))
+        return [{"goal": (float(x), float(y))} for x, y in goals]
+
+    @property
+    def position(self) -> np.ndarray:
+        """The point's current position (a copy)."""
+        return self._position.copy()
+
+    def _get_obs(self) -> np.ndarray:
+        return self._with_oracle(self._position.astype(np.float32))
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        self._begin_episode(options)
+        self._position[:] = 0.0
+        self._path = [self.position]
+        return self._get_obs(), {"task": dict(self._task)}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        self._position += np.clip(action, -MAX_STEP, MAX_STEP)
+        if self.render_mode is not None:
+            self._path.append(self.position)
+        offset = self._position - self._task_array
+        distance_sq = float(offset @ offset)
+        return self._get_obs(), -distance_sq, False, False, {"task": dict(self._task)}
+
+    def render(self) -> np.ndarray | None:
+        """A ``RENDER_SIZE`` x ``RENDER_SIZE`` RGB top view of ``[-1.5, 1.5]^2`` (``render_mode="rgb_array"``)."""
+        if self.render_mode is None:
+            return None
+        image = np.full((RENDER_SIZE, RENDER_SIZE, 3), 255, dtype=np.uint8)
+        for point in self._path:
+            _paint(image, point, radius=1, colour=(120, 160, 255))
+        _paint(image, self._task_array, radius=4, colour=(220, 30, 30))
+        _paint(image, self._position, radius=3, colour=(20, 40, 200))
+        return image
+
+
+#: Side of the rendered image, in pixels.
+RENDER_SIZE = 128
+#: Half-width of the rendered square of the plane.
+RENDER_EXTENT = 1.5
+
+
+def _paint(image: np.ndarray, point: np.ndarray, radius: int, colour: tuple[int, int, int]) -> None:
+    """Paint a filled square of ``radius`` pixels around ``point`` (plane coordinates, y up)."""
+    scale = (RENDER_SIZE - 1) / (2 * RENDER_EXTENT)
+    col = round((point[0] + RENDER_EXTENT) * scale)
+    row = round((RENDER_EXTENT - point[1]) * scale)
+    rows = slice(max(row - radius, 0), max(row + radius + 1, 0))
+    cols = slice(max(col - radius, 0), max(col + radius + 1, 0))
+    image[rows, cols] = colour

@@ -1,0 +1,6 @@
+"""sb3-dtsinfer: DTS-Infer (meta-RL under task and state uncertainty) for Stable-Baselines3."""
+
+from sb3_dtsinfer import envs  # (registers the multi-task environments with gymnasium)
+from sb3_dtsinfer.version import __version__
+
+__all__ = ["__version__", "envs"]
