@@ -73,9 +73,13 @@ def measure(env_id: str, n_steps: int, n_rounds: int) -> dict[str, Any]:
     """Median steps/s of ``env_id`` and of its base over ``n_rounds`` alternating rounds."""
     base_id, base_kwargs = BASES[env_id]
     multi_task, base = gym.make(env_id), gym.make(base_id, **base_kwargs)
-    actions = np.random.default_rng(0).uniform(
-        multi_task.action_space.low, multi_task.action_space.high, size=(n_steps, *multi_task.action_space.shape)
-    ).astype(np.float32)
+    actions = (
+        np.random.default_rng(0)
+        .uniform(
+            multi_task.action_space.low, multi_task.action_space.high, size=(n_steps, *multi_task.action_space.shape)
+        )
+        .astype(np.float32)
+    )
     rates: dict[str, list[float]] = {"multi_task": [], "base": []}
     for _ in range(n_rounds):
         rates["multi_task"].append(steps_per_second(multi_task, actions))
