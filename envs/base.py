@@ -16,6 +16,13 @@ from gymnasium import spaces
 Task = dict[str, Any]
 
 
+def canonical_task(task: Task) -> Task:
+    """A copy of ``task`` with sequences as float tuples and scalars as floats (JSON round trips give lists)."""
+    return {
+        key: tuple(float(v) for v in np.ravel(value)) if np.ndim(value) else float(value) for key, value in task.items()
+    }
+
+
 class MultiTaskMixin:
     """Fixed train/test task splits, task switching and the oracle observation.
 

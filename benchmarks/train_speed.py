@@ -1,0 +1,90 @@
+"""Env-steps/s of DTSInfer and of plain SB3 TD3 with the same nets, alternating in one run.
+
+Usage: ``python benchmarks/train_speed.py [--env MultiTaskCheetahVel-v0] [--steps 2000] [--rounds 3] [--device cpu]``
+
+Both use actor/critic nets 400-300, batch 256 and one gradient step per env step; DTSInfer additionally runs its task
+encoder, state VAE and meta-blending with its defaults. Each round trains each algorithm for ``--steps`` steps after
+``--warmup`` random-action steps (timed separately, excluded); the median steps/s over rounds is reported, with
+the ratio DTSInfer / TD3. Results go to ``benchmarks/train_speed.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3 import TD3
+from stable_baselines3.common.noise import NormalActionNoise
+
+from sb3_dtsinfer import DTSInfer
+
+NET_ARCH = [400, 300]
+
+
+def make(algo: str, env_id: str, warmup: int, device: str, seed: int) -> Any:
+    common = {"batch_size": 256, "learning_starts": warmup, "train_freq": 1, "gradient_steps": 1, "seed": seed}
+    common |= {"device": device, "policy_kwargs": {"net_arch": NET_ARCH}}
+    if algo == "td3":
+        model = TD3("MlpPolicy", env_id, **common)
+        model.action_noise = NormalActionNoise(
+            np.zeros(model.action_space.shape), 0.1 * np.ones(model.action_space.shape)
+        )
+        return model
+    return DTSInfer(env_id, **common)
+
+
+def steps_per_second(algo: str, env_id: str, steps: int, warmup: int, device: str, seed: int) -> float:
+    """Train a fresh model through the warm-up, then time ``steps`` training steps."""
+    model = make(algo, env_id, warmup, device, seed)
+    model.learn(warmup)
+    if device.startswith("cuda"):
+        th.cuda.synchronize()
+    start = time.perf_counter()
+    model.learn(steps, reset_num_timesteps=False)
+    if device.startswith("cuda"):
+        th.cuda.synchronize()
+    return steps / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="MultiTaskCheetahVel-v0")
+    parser.add_argument("--steps", type=int, default=2000, help="timed training steps per round")
+    parser.add_argument("--warmup", type=int, default=1000, help="random-action steps before timing")
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    parser.add_argument("--out", type=Path, default=Path(__file__).with_name("train_speed.json"))
+    args = parser.parse_args()
+    if args.threads:
+        th.set_num_threads(args.threads)
+    rates: dict[str, list[float]] = {"td3": [], "dtsinfer": []}
+    for round_index in range(args.rounds):
+        for algo in rates:
+            rates[algo].append(steps_per_second(algo, args.env, args.steps, args.warmup, args.device, round_index))
+            print(f"round {round_index}: {algo:<9} {rates[algo][-1]:8.1f} steps/s", flush=True)
+    medians = {algo: float(np.median(values)) for algo, values in rates.items()}
+    ratio = medians["dtsinfer"] / medians["td3"]
+    print(f"median steps/s: TD3 {medians['td3']:.1f}, DTSInfer {medians['dtsinfer']:.1f}, ratio {ratio:.3f}")
+    report = {
+        "env": args.env,
+        "device": args.device,
+        "torch_threads": th.get_num_threads(),
+        "machine": platform.platform(),
+        "steps": args.steps,
+        "rates": rates,
+        "median_steps_per_s": medians,
+        "ratio_dtsinfer_over_td3": round(ratio, 3),
+    }
+    args.out.write_text(json.dumps(report, indent=2))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

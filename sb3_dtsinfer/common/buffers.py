@@ -1,0 +1,261 @@
+"""Per-task replay buffers ``B_Tj`` and context buffers ``B_C`` (paper, Algorithm 1; PEARL's encoder buffers).
+
+:class:`MultiTaskReplayBuffer` is an SB3 buffer (``replay_buffer_class``): ``add()`` keeps SB3's signature and reads
+each transition's task from ``info["task"]``, so the task of every stored transition is known. It holds two
+:class:`TaskStore` s with the same fields, one large (the RL buffer) and one small (the context buffer, cleared when a
+task starts a new visit), and samples meta-batches: ``n`` transitions from each of several tasks in one call, with no
+Python loop over tasks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_dtsinfer.envs.base import Task
+
+TaskKey = tuple[tuple[str, tuple[float, ...]], ...]
+
+
+def task_key(task: Task) -> TaskKey:
+    """A hashable key of a task dict (its items with values flattened to float tuples)."""
+    return tuple(
+        (name, tuple(np.atleast_1d(np.asarray(value, dtype=np.float64)).tolist()))
+        for name, value in sorted(task.items())
+    )
+
+
+class TaskIndex:
+    """Maps the task dicts of a fixed task list to their positions.
+
+    :param tasks: the tasks, in index order (``None`` or empty: a single task without the task API)
+    """
+
+    def __init__(self, tasks: Sequence[Task] | None) -> None:
+        self.tasks = [dict(task) for task in tasks] if tasks else []
+        self._index = {task_key(task): i for i, task in enumerate(self.tasks)}
+
+    def __len__(self) -> int:
+        return max(len(self.tasks), 1)
+
+    def index(self, task: Task | None) -> int:
+        """Position of ``task`` (0 for every transition of a single-task env)."""
+        if not self.tasks:
+            return 0
+        try:
+            return self._index[task_key(task)]
+        except (KeyError, AttributeError, TypeError):
+            raise KeyError(
+                f"Transition from task {task!r}, which is not one of the {len(self.tasks)} training tasks"
+            ) from None
+
+    def indices_from_infos(self, infos: Sequence[dict[str, Any]]) -> np.ndarray:
+        """Task index of each environment's transition, read from ``info["task"]``."""
+        return np.array([self.index(info.get("task")) for info in infos], dtype=np.int64)
+
+
+class TaskBatch(NamedTuple):
+    """Transitions of several tasks: every array is ``(n_tasks, n_per_task, ...)``."""
+
+    observations: th.Tensor
+    actions: th.Tensor
+    next_observations: th.Tensor
+    dones: th.Tensor
+    rewards: th.Tensor
+
+
+class TaskStore:
+    """Fixed-capacity ring buffers, one per task, of ``(s, a, r, s', done)`` as float32 arrays.
+
+    :param n_tasks: number of tasks
+    :param capacity: transitions kept per task (the oldest are overwritten)
+    :param obs_dim: flat observation size
+    :param action_dim: action size
+    """
+
+    def __init__(self, n_tasks: int, capacity: int, obs_dim: int, action_dim: int) -> None:
+        if capacity < 1:
+            raise ValueError(f"Per-task capacity must be >= 1, got {capacity}")
+        self.capacity = capacity
+        self.observations = np.zeros((n_tasks, capacity, obs_dim), dtype=np.float32)
+        self.next_observations = np.zeros((n_tasks, capacity, obs_dim), dtype=np.float32)
+        self.actions = np.zeros((n_tasks, capacity, action_dim), dtype=np.float32)
+        self.rewards = np.zeros((n_tasks, capacity), dtype=np.float32)
+        self.dones = np.zeros((n_tasks, capacity), dtype=np.float32)
+        self.positions = np.zeros(n_tasks, dtype=np.int64)
+        self.sizes = np.zeros(n_tasks, dtype=np.int64)
+
+    def add(
+        self,
+        task_ids: np.ndarray,
+        obs: np.ndarray,
+        next_obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+    ) -> None:
+        """Append one transition per environment to the store of its task."""
+        for row, task in enumerate(task_ids):  # a loop over environments (a few), not tasks
+            pos = self.positions[task]
+            self.observations[task, pos] = obs[row]
+            self.next_observations[task, pos] = next_obs[row]
+            self.actions[task, pos] = action[row]
+            self.rewards[task, pos] = reward[row]
+            self.dones[task, pos] = done[row]
+            self.positions[task] = (pos + 1) % self.capacity
+            self.sizes[task] = min(self.sizes[task] + 1, self.capacity)
+
+    def clear(self, task_ids: np.ndarray | Sequence[int]) -> None:
+        """Empty the stores of the given tasks."""
+        self.positions[task_ids] = 0
+        self.sizes[task_ids] = 0
+
+    def sample_indices(self, task_ids: np.ndarray, n_per_task: int, rng: np.random.Generator) -> np.ndarray:
+        """``(len(task_ids), n_per_task)`` uniform positions inside each task's filled part (with replacement)."""
+        sizes = self.sizes[task_ids]
+        if (sizes == 0).any():
+            raise ValueError(f"Cannot sample from empty tasks {np.asarray(task_ids)[sizes == 0].tolist()}")
+        return (rng.random((len(task_ids), n_per_task)) * sizes[:, None]).astype(np.int64)
+
+    def gather(self, task_ids: np.ndarray, positions: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The fields ``(obs, action, next_obs, done, reward)`` at ``positions`` of each task."""
+        rows = task_ids[:, None]
+        return (
+            self.observations[rows, positions],
+            self.actions[rows, positions],
+            self.next_observations[rows, positions],
+            self.dones[rows, positions],
+            self.rewards[rows, positions],
+        )
+
+
+class MultiTaskReplayBuffer(ReplayBuffer):
+    """SB3 replay buffer made of per-task RL buffers ``B_Tj`` and per-task context buffers ``B_C``.
+
+    It is a ``ReplayBuffer`` for SB3's type checks (``load_replay_buffer``) but allocates only its per-task stores.
+
+    :param buffer_size: total RL capacity, split evenly across tasks
+    :param observation_space: the env's (1-D Box) observation space
+    :param action_space: the env's Box action space
+    :param device: torch device of sampled batches
+    :param n_envs: number of parallel environments
+    :param tasks: the training tasks, in index order (``None``: a single env without the task API)
+    :param context_capacity: transitions kept per task in the context buffer
+    :param optimize_memory_usage: not supported (must be ``False``)
+    :param handle_timeout_termination: store time-outs as not done (``info["TimeLimit.truncated"]``), as SB3
+    :param seed: seed of the sampling generator
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        tasks: Sequence[Task] | None = None,
+        context_capacity: int = 400,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        seed: int | None = None,
+    ) -> None:
+        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+            raise ValueError(f"MultiTaskReplayBuffer needs a 1-D Box observation space, got {observation_space}")
+        if optimize_memory_usage:
+            raise ValueError("MultiTaskReplayBuffer does not support optimize_memory_usage=True")
+        BaseBuffer.__init__(self, buffer_size, observation_space, action_space, device=device, n_envs=n_envs)
+        self.optimize_memory_usage = False
+        self.task_index = TaskIndex(tasks)
+        n_tasks = len(self.task_index)
+        obs_dim = observation_space.shape[0]
+        self.transitions = TaskStore(n_tasks, max(buffer_size // n_tasks, 1), obs_dim, self.action_dim)
+        self.context = TaskStore(n_tasks, context_capacity, obs_dim, self.action_dim)
+        self.handle_timeout_termination = handle_timeout_termination
+        self.rng = np.random.default_rng(seed)
+
+    @property
+    def n_tasks(self) -> int:
+        return len(self.task_index)
+
+    def size(self) -> int:
+        """Number of stored RL transitions over all tasks."""
+        return int(self.transitions.sizes.sum())
+
+    def reset(self) -> None:
+        BaseBuffer.reset(self)
+        all_tasks = np.arange(self.n_tasks)
+        self.transitions.clear(all_tasks)
+        self.context.clear(all_tasks)
+
+    def add(
+        self,
+        obs: np.ndarray,
+        next_obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        """Store one transition per environment in its task's RL and context buffers (SB3's signature)."""
+        task_ids = self.task_index.indices_from_infos(infos)
+        obs = obs.reshape(self.n_envs, -1)
+        next_obs = next_obs.reshape(self.n_envs, -1)
+        action = action.reshape(self.n_envs, self.action_dim)
+        done = np.asarray(done, dtype=np.float32)
+        if self.handle_timeout_termination:
+            done = done * (1.0 - np.array([info.get("TimeLimit.truncated", False) for info in infos], dtype=np.float32))
+        for store in (self.transitions, self.context):
+            store.add(task_ids, obs, next_obs, action, reward, done)
+
+    def clear_context(self, task_ids: np.ndarray | Sequence[int]) -> None:
+        """Empty the context buffers of the given tasks (before a new visit, as PEARL)."""
+        self.context.clear(task_ids)
+
+    def tasks_with_data(self) -> np.ndarray:
+        """Indices of the tasks that have both RL and context transitions."""
+        return np.flatnonzero((self.transitions.sizes > 0) & (self.context.sizes > 0))
+
+    def sample_tasks(self, n_tasks: int) -> np.ndarray:
+        """``n_tasks`` task indices drawn uniformly (with replacement) from the tasks with data."""
+        candidates = self.tasks_with_data()
+        if len(candidates) == 0:
+            raise ValueError("No task has data yet: collect transitions before training")
+        return self.rng.choice(candidates, size=n_tasks, replace=True)
+
+    def sample_task_batch(self, task_ids: np.ndarray, n_per_task: int, env: VecNormalize | None = None) -> TaskBatch:
+        """``n_per_task`` RL transitions of each task in ``task_ids``."""
+        return self._to_batch(self.transitions, task_ids, n_per_task, env)
+
+    def sample_context(self, task_ids: np.ndarray, n_per_task: int, env: VecNormalize | None = None) -> TaskBatch:
+        """``n_per_task`` context transitions of each task in ``task_ids``."""
+        return self._to_batch(self.context, task_ids, n_per_task, env)
+
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
+        """SB3-compatible flat sample: transitions drawn over all tasks with data, task labels discarded."""
+        batch = self.sample_task_batch(self.sample_tasks(batch_size), 1, env)
+        return ReplayBufferSamples(
+            *(field.flatten(0, 1) for field in batch[:3]), batch.dones.reshape(-1, 1), batch.rewards.reshape(-1, 1)
+        )
+
+    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> ReplayBufferSamples:
+        raise NotImplementedError("MultiTaskReplayBuffer samples per task: use sample_task_batch()")
+
+    def _to_batch(self, store: TaskStore, task_ids: np.ndarray, n_per_task: int, env: VecNormalize | None) -> TaskBatch:
+        task_ids = np.asarray(task_ids, dtype=np.int64)
+        obs, actions, next_obs, dones, rewards = store.gather(
+            task_ids, store.sample_indices(task_ids, n_per_task, self.rng)
+        )
+        return TaskBatch(
+            self.to_torch(self._normalize_obs(obs, env)),
+            self.to_torch(actions),
+            self.to_torch(self._normalize_obs(next_obs, env)),
+            self.to_torch(dones),
+            self.to_torch(self._normalize_reward(rewards, env)),
+        )

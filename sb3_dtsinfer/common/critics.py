@@ -1,0 +1,102 @@
+"""Twin (or n) Q-networks evaluated together: one batched matrix product per layer instead of one per critic."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BaseModel
+from stable_baselines3.common.preprocessing import get_action_dim
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
+from torch.nn import functional as F
+
+
+class BatchedCritic(BaseModel):
+    """Drop-in replacement of SB3's ``ContinuousCritic`` whose ``n_critics`` MLPs share one ``bmm`` per layer.
+
+    Each critic is an independent MLP ``Q_k([features, action])`` with weights initialised as ``nn.Linear`` does;
+    ``forward`` returns one ``(batch, 1)`` tensor per critic, ``q1_forward`` evaluates the first one only.
+
+    :param observation_space: observation space
+    :param action_space: Box action space
+    :param net_arch: hidden layer sizes of each critic
+    :param features_extractor: features extractor applied to the observations
+    :param features_dim: output size of the features extractor
+    :param activation_fn: activation between hidden layers
+    :param normalize_images: passed to SB3's ``BaseModel``
+    :param n_critics: number of critics
+    :param share_features_extractor: whether the extractor is the actor's (then no gradient flows into it here)
+    :param layer_norm: normalise each hidden layer (before its activation, with a learned per-critic scale and shift)
+    """
+
+    features_extractor: BaseFeaturesExtractor
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        net_arch: list[int],
+        features_extractor: BaseFeaturesExtractor,
+        features_dim: int,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        normalize_images: bool = True,
+        n_critics: int = 2,
+        share_features_extractor: bool = False,
+        layer_norm: bool = False,
+    ) -> None:
+        super().__init__(
+            observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images
+        )
+        self.share_features_extractor = share_features_extractor
+        self.n_critics = n_critics
+        sizes = [features_dim + get_action_dim(action_space), *net_arch, 1]
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in itertools.pairwise(sizes):
+            bound = 1.0 / math.sqrt(fan_in)  # nn.Linear's default initialisation
+            self.weights.append(nn.Parameter(th.empty(n_critics, fan_in, fan_out).uniform_(-bound, bound)))
+            self.biases.append(nn.Parameter(th.empty(n_critics, 1, fan_out).uniform_(-bound, bound)))
+        self.activation = activation_fn()
+        self.layer_norm = layer_norm
+        self.norm_scales = nn.ParameterList()
+        self.norm_shifts = nn.ParameterList()
+        if layer_norm:
+            for width in net_arch:
+                self.norm_scales.append(nn.Parameter(th.ones(n_critics, 1, width)))
+                self.norm_shifts.append(nn.Parameter(th.zeros(n_critics, 1, width)))
+
+    def _hidden_activation(self, hidden: th.Tensor, layer: int, critic: int | None = None) -> th.Tensor:
+        """(Layer-normalised) activation of hidden layer ``layer``; ``critic`` selects one critic's norm parameters."""
+        if self.layer_norm:
+            scale, shift = self.norm_scales[layer], self.norm_shifts[layer]
+            if critic is not None:
+                scale, shift = scale[critic], shift[critic]
+            hidden = F.layer_norm(hidden, hidden.shape[-1:]) * scale + shift
+        return self.activation(hidden)
+
+    def _q_input(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        with th.set_grad_enabled(th.is_grad_enabled() and not self.share_features_extractor):
+            features = self.extract_features(obs, self.features_extractor)
+        return th.cat([features, actions], dim=1)
+
+    def forward(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+        hidden = self._q_input(obs, actions).unsqueeze(0).expand(self.n_critics, -1, -1)
+        last = len(self.weights) - 1
+        for layer, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
+            hidden = th.baddbmm(bias, hidden, weight)
+            if layer < last:
+                hidden = self._hidden_activation(hidden, layer)
+        return tuple(hidden.unbind(0))
+
+    def q1_forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """Q-value of the first critic only (used by the actor loss)."""
+        hidden = self._q_input(obs, actions)
+        last = len(self.weights) - 1
+        for layer, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
+            hidden = th.addmm(bias[0], hidden, weight[0])
+            if layer < last:
+                hidden = self._hidden_activation(hidden, layer, critic=0)
+        return hidden

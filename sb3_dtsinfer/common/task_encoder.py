@@ -1,0 +1,135 @@
+"""Task inference network (Encoder1): per-transition Gaussian factors and their product (paper eqs. 1-2, PEARL).
+
+Each context transition ``(s, a, r, s')`` is mapped to a Gaussian factor ``N(mu_i, var_i)``. The posterior
+``q(z_c | c)`` is the normalised product of the unit Gaussian prior ``p(z) = N(0, I)`` and all factors:
+
+``precision = 1 + sum_i 1 / var_i``, ``mean = (sum_i mu_i / var_i) / precision``.
+
+With an empty context it is exactly the prior, so "reset to the prior" means "forget the context". The loss of
+eq. (2) is ``kl_weight * KL(q(z_c | c) || p(z)) + critic loss``.
+"""
+
+from __future__ import annotations
+
+import torch as th
+from stable_baselines3.common.torch_layers import create_mlp
+from torch import nn
+from torch.nn import functional as F
+
+#: Smallest variance of a factor (PEARL clamps at the same value).
+MIN_FACTOR_VARIANCE = 1e-7
+
+
+class TaskEncoder(nn.Module):
+    """MLP mapping each context transition to the mean and variance of a Gaussian factor over ``z_c``.
+
+    :param context_dim: size of one context transition (``2 * obs_dim + action_dim + 1`` for ``(s, a, r, s')``)
+    :param latent_dim: size of the task latent ``z_c``
+    :param net_arch: hidden layer sizes
+    :param activation_fn: activation between hidden layers
+    """
+
+    def __init__(
+        self,
+        context_dim: int,
+        latent_dim: int,
+        net_arch: list[int],
+        activation_fn: type[nn.Module] = nn.ReLU,
+    ) -> None:
+        super().__init__()
+        if latent_dim <= 0:
+            raise ValueError(f"The task latent size must be positive, got {latent_dim}")
+        self.context_dim = context_dim
+        self.latent_dim = latent_dim
+        self.net = nn.Sequential(*create_mlp(context_dim, 2 * latent_dim, net_arch, activation_fn))
+
+    def forward(self, context: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Factors of each transition.
+
+        :param context: ``(..., context_dim)`` transitions
+        :return: means and variances, each ``(..., latent_dim)``
+        """
+        mean, raw_variance = self.net(context).split(self.latent_dim, dim=-1)
+        return mean, F.softplus(raw_variance).clamp_min(MIN_FACTOR_VARIANCE)
+
+    def posterior(self, context: th.Tensor, mask: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor]:
+        """``q(z_c | c)`` of each context set.
+
+        :param context: ``(n_tasks, n_transitions, context_dim)``
+        :param mask: optional ``(n_tasks, n_transitions)`` 0/1 weights: which transitions belong to each set
+        :return: posterior means and variances, each ``(n_tasks, latent_dim)``
+        """
+        return product_of_gaussians(*self(context), mask=mask)
+
+
+def product_of_gaussians(
+    means: th.Tensor, variances: th.Tensor, mask: th.Tensor | None = None
+) -> tuple[th.Tensor, th.Tensor]:
+    """Normalised product of ``N(0, I)`` and the factors ``N(means[..., i, :], variances[..., i, :])``.
+
+    :param means: ``(..., n_factors, latent_dim)``
+    :param variances: ``(..., n_factors, latent_dim)``, positive
+    :param mask: optional ``(..., n_factors)`` weights (0 drops a factor)
+    :return: mean and variance of the product, each ``(..., latent_dim)``
+    """
+    precisions = 1.0 / variances
+    if mask is not None:
+        precisions = precisions * mask.unsqueeze(-1)
+    return gaussian_from_natural(precisions.sum(dim=-2), (means * precisions).sum(dim=-2))
+
+
+def gaussian_from_natural(precision_sum: th.Tensor, weighted_mean_sum: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """Mean and variance of the prior times the factors, from their summed precisions and precision-weighted means."""
+    precision = 1.0 + precision_sum
+    return weighted_mean_sum / precision, 1.0 / precision
+
+
+def kl_to_standard_normal(mean: th.Tensor, variance: th.Tensor) -> th.Tensor:
+    """``KL(N(mean, diag(variance)) || N(0, I))``, summed over the last dimension.
+
+    :param mean: ``(..., latent_dim)``
+    :param variance: ``(..., latent_dim)``
+    :return: ``(...)``
+    """
+    return 0.5 * (variance + mean.square() - 1.0 - variance.log()).sum(dim=-1)
+
+
+class OnlinePosterior:
+    """Running posteriors of several environments, updated one transition at a time.
+
+    Holds, per environment, the sums of the factors' precisions and precision-weighted means (the natural
+    parameters), so adding a transition costs one encoder forward pass and resetting to the prior is zeroing.
+
+    :param n_envs: number of environments
+    :param latent_dim: size of ``z_c``
+    :param device: torch device of the sums
+    """
+
+    def __init__(self, n_envs: int, latent_dim: int, device: th.device | str = "cpu") -> None:
+        self.precision_sum = th.zeros(n_envs, latent_dim, device=device)
+        self.weighted_mean_sum = th.zeros(n_envs, latent_dim, device=device)
+        self.n_transitions = th.zeros(n_envs, dtype=th.long, device=device)
+
+    def reset(self, env_indices: th.Tensor | list[int] | None = None) -> None:
+        """Forget the context of the given environments (all by default): back to the prior."""
+        index = slice(None) if env_indices is None else env_indices
+        self.precision_sum[index] = 0.0
+        self.weighted_mean_sum[index] = 0.0
+        self.n_transitions[index] = 0
+
+    def add(self, means: th.Tensor, variances: th.Tensor, env_indices: th.Tensor | None = None) -> None:
+        """Multiply one factor into each selected environment's posterior.
+
+        :param means: ``(n, latent_dim)`` factor means, one row per selected environment
+        :param variances: ``(n, latent_dim)`` factor variances
+        :param env_indices: the ``n`` environments (all, in order, by default)
+        """
+        index = slice(None) if env_indices is None else env_indices
+        precisions = 1.0 / variances
+        self.precision_sum[index] += precisions
+        self.weighted_mean_sum[index] += means * precisions
+        self.n_transitions[index] += 1
+
+    def distribution(self) -> tuple[th.Tensor, th.Tensor]:
+        """Posterior mean and variance of every environment, each ``(n_envs, latent_dim)``."""
+        return gaussian_from_natural(self.precision_sum, self.weighted_mean_sum)

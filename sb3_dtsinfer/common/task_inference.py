@@ -1,0 +1,213 @@
+"""The meta-RL machinery shared by off-policy context-based algorithms (DTS-Infer on TD3, PEARL on SAC).
+
+:class:`MetaRLAlgorithm` is a mixin placed before the SB3 algorithm class. It gives the algorithm the small interface
+that :class:`~sb3_dtsinfer.common.meta.MetaTaskCallback` and the adaptation code call: feed transitions to the online
+posterior, start episodes (a fresh posterior sample), reset to the prior, refresh the ``z_c`` the policy acts on, and
+end a task's inner training (meta-parameter blending). The algorithm provides :meth:`meta_networks` and
+:meth:`sync_targets`, and its policy ``task_encoder`` and ``set_task_latent`` / ``reset_task_latent``.
+
+Acting ``z_c`` follows posterior sampling (PEARL): at each episode start a noise vector ``eps ~ N(0, I)`` is drawn and
+``z_c = mean + std * eps``, where ``(mean, std)`` is the posterior of the context collected so far on the task. With
+``context_update="episode"`` the posterior is frozen at the episode start (re-inferred between episodes, as PEARL);
+with ``context_update="step"`` it is updated after every transition (the paper's ``z_ct``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
+from stable_baselines3.common.type_aliases import MaybeCallback
+from stable_baselines3.common.vec_env import VecEnv
+from torch import nn
+
+from sb3_dtsinfer.common.meta import MetaParameters, MetaTaskCallback
+from sb3_dtsinfer.common.task_encoder import OnlinePosterior
+from sb3_dtsinfer.envs.base import Task, canonical_task
+
+CONTEXT_UPDATES = ("episode", "step")
+
+
+def train_tasks_of(env: VecEnv | None, require: bool) -> list[Task] | None:
+    """The training tasks of a vectorised env with the task API, or ``None`` for a single-task env.
+
+    :param env: the (vectorised) training env
+    :param require: raise ``ValueError`` when the env has no task API
+    """
+    if env is None:
+        return None
+    try:
+        tasks = env.get_attr("train_tasks", indices=[0])[0]
+    except AttributeError:
+        tasks = None
+    if tasks is None and require:
+        raise ValueError(
+            "use_task_inference=True needs a multi-task env with the task API (train_tasks, set_task, info['task']), "
+            "such as the sb3_dtsinfer.envs families; pass use_task_inference=False to train on a single-task env"
+        )
+    return [canonical_task(task) for task in tasks] if tasks is not None else None
+
+
+class MetaRLAlgorithm:
+    """Mixin with the task-inference state of an off-policy meta-RL algorithm (see the module docstring)."""
+
+    policy: Any
+    env: VecEnv | None
+    n_envs: int
+    device: th.device
+    replay_buffer: Any
+    _last_obs: Any
+    _vec_normalize_env: Any
+
+    #: training tasks (``None``: a single-task env without the task API)
+    train_tasks: list[Task] | None
+    episodes_per_task: int
+    context_update: str
+    meta_parameters: MetaParameters | None
+    task_rng: np.random.Generator
+
+    # ----- set-up --------------------------------------------------------------------------------------------------
+    def _check_meta_arguments(self, episodes_per_task: int, context_update: str) -> None:
+        if int(episodes_per_task) < 1:
+            raise ValueError(f"episodes_per_task must be >= 1, got {episodes_per_task}")
+        if context_update not in CONTEXT_UPDATES:
+            raise ValueError(f"context_update must be one of {CONTEXT_UPDATES}, got {context_update!r}")
+
+    @property
+    def uses_task_inference(self) -> bool:
+        return self.policy.task_encoder is not None
+
+    @property
+    def task_latent_dim(self) -> int:
+        return self.policy.task_encoder.latent_dim if self.uses_task_inference else 0
+
+    def meta_networks(self) -> dict[str, nn.Module]:
+        """The networks whose parameters are blended into meta-parameters (eqs. 5-8)."""
+        raise NotImplementedError
+
+    def sync_targets(self) -> None:
+        """Copy the online networks into their targets (after loading meta-parameters)."""
+        raise NotImplementedError
+
+    def learn(self, total_timesteps: int, callback: MaybeCallback = None, **kwargs: Any) -> Any:
+        """SB3's ``learn`` with the :class:`MetaTaskCallback` attached in front of the user's callbacks."""
+        return super().learn(total_timesteps, callback=self._with_meta_callback(callback), **kwargs)  # type: ignore[misc]
+
+    def _with_meta_callback(self, callback: MaybeCallback) -> CallbackList:
+        if callback is None:
+            user: list[BaseCallback] = []
+        elif isinstance(callback, list):
+            user = list(callback)
+        elif isinstance(callback, BaseCallback):
+            user = [callback]
+        else:
+            user = [ConvertCallback(callback)]
+        return CallbackList([MetaTaskCallback(), *user])
+
+    # ----- posterior state -----------------------------------------------------------------------------------------
+    def reset_task_inference(self, n_envs: int) -> None:
+        """Fresh per-env posterior state for ``n_envs`` environments, all at the prior."""
+        latent_dim = self.task_latent_dim
+        self.online_posterior = OnlinePosterior(n_envs, latent_dim, self.device)
+        self._latent_noise = th.zeros(n_envs, latent_dim, device=self.device)
+        self._episode_mean = th.zeros(n_envs, latent_dim, device=self.device)
+        self._episode_variance = th.ones(n_envs, latent_dim, device=self.device)
+
+    def reset_posterior(self, env_indices: Sequence[int] | np.ndarray | None = None) -> None:
+        """Forget the context of the given environments (all by default)."""
+        if self.uses_task_inference:
+            self.online_posterior.reset(None if env_indices is None else th.as_tensor(np.asarray(env_indices)))
+
+    def reset_task(self) -> None:
+        """Back to the prior: forget every context and let ``predict()`` act on the prior mean."""
+        self.reset_posterior()
+        self.policy.reset_task_latent()
+
+    def start_episodes(self, env_indices: Sequence[int] | np.ndarray, sample_latent: bool = True) -> None:
+        """New episodes: freeze the posterior they start from and draw their posterior-sampling noise.
+
+        :param env_indices: the environments whose episode starts
+        :param sample_latent: act on ``mean + std * eps`` (posterior sampling); ``False``: on the posterior mean
+        """
+        if not self.uses_task_inference:
+            return
+        index = th.as_tensor(np.asarray(env_indices), dtype=th.long, device=self.device)
+        mean, variance = self.online_posterior.distribution()
+        self._episode_mean[index] = mean[index]
+        self._episode_variance[index] = variance[index]
+        noise = th.randn(len(index), self.task_latent_dim, device=self.device)
+        self._latent_noise[index] = noise if sample_latent else th.zeros_like(noise)
+
+    def update_acting_latent(self) -> None:
+        """Set the policy's ``z_c``: ``mean + std * eps`` of the episode's (or the running) posterior."""
+        if not self.uses_task_inference:
+            return
+        if self.context_update == "step":
+            mean, variance = self.online_posterior.distribution()
+        else:
+            mean, variance = self._episode_mean, self._episode_variance
+        self.policy.set_task_latent(mean + variance.sqrt() * self._latent_noise)
+
+    def posterior(self) -> tuple[th.Tensor, th.Tensor]:
+        """Mean and variance of each environment's current posterior ``q(z_c | c)``."""
+        return self.online_posterior.distribution()
+
+    @th.no_grad()
+    def observe_transitions(
+        self,
+        actions: np.ndarray,
+        new_obs: np.ndarray,
+        rewards: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        """Multiply the factors of the transitions ``(self._last_obs, actions, rewards, next obs)`` into the posteriors.
+
+        ``actions`` are the buffer (scaled) actions; the next observation of an ended episode is its terminal one.
+        """
+        if not self.uses_task_inference:
+            return
+        next_obs = np.array(new_obs, dtype=np.float32, copy=True)
+        for env_index in np.flatnonzero(dones):
+            terminal = infos[env_index].get("terminal_observation")
+            if terminal is not None:
+                next_obs[env_index] = (
+                    self._vec_normalize_env.normalize_obs(terminal) if self._vec_normalize_env is not None else terminal
+                )
+        self.observe_context(self.context_rows(self._last_obs, actions, rewards, next_obs))
+
+    def context_rows(self, obs: Any, actions: Any, rewards: Any, next_obs: Any) -> th.Tensor:
+        """Context transitions ``[s, a, r, s']`` as one ``(n, context_dim)`` float tensor."""
+        parts = [obs, actions, rewards, next_obs]
+        n_rows = len(parts[0])
+        tensors = [
+            th.as_tensor(np.asarray(part), dtype=th.float32, device=self.device).reshape(n_rows, -1) for part in parts
+        ]
+        return th.cat(tensors, dim=1)
+
+    @th.no_grad()
+    def observe_context(self, rows: th.Tensor, env_indices: th.Tensor | None = None) -> None:
+        """Multiply the factors of context ``rows`` (one per selected environment) into their posteriors."""
+        self.online_posterior.add(*self.policy.task_encoder(rows), env_indices)
+
+    # ----- outer loop ----------------------------------------------------------------------------------------------
+    def restart_episodes(self) -> None:
+        """Reset the training env (scheduled tasks take effect) and SB3's record of the last observation."""
+        assert self.env is not None
+        self._last_obs = self.env.reset()
+        self._last_episode_starts = np.ones((self.env.num_envs,), dtype=bool)
+        if self._vec_normalize_env is not None:
+            self._last_original_obs = self._vec_normalize_env.get_original_obs()
+
+    def end_task_training(self) -> None:
+        """A task's inner training is over: record its parameters, blend (eqs. 5-8), start the next from the blend."""
+        if self.meta_parameters is None:
+            return
+        networks = self.meta_networks()
+        self.meta_parameters.record_task(networks)
+        self.meta_parameters.blend()
+        self.meta_parameters.load_into(networks)
+        self.sync_targets()

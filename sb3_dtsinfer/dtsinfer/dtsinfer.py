@@ -1,0 +1,403 @@
+"""DTS-Infer: TD3 with task inference (Encoder1), state inference (Encoder2 + Decoder) and meta-parameter blending."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.td3 import TD3
+from torch import nn
+from torch.nn import functional as F
+
+from sb3_dtsinfer.common.buffers import MultiTaskReplayBuffer, TaskBatch
+from sb3_dtsinfer.common.meta import MetaParameters, check_blend_arguments
+from sb3_dtsinfer.common.task_encoder import kl_to_standard_normal
+from sb3_dtsinfer.common.task_inference import MetaRLAlgorithm, train_tasks_of
+from sb3_dtsinfer.dtsinfer.policies import DTSInferPolicy, MlpPolicy
+from sb3_dtsinfer.envs.base import canonical_task
+
+#: What ``learn()`` runs without an argument: the paper's budget.
+DEFAULT_TOTAL_TIMESTEPS = 1_000_000
+
+
+class DTSInfer(MetaRLAlgorithm, TD3):
+    """DTS-Infer (Dual Task-State Inference) on top of SB3's TD3.
+
+    The decision networks (actor, twin critics, targets) act on ``[s, z_s, z_c]``: ``z_c ~ q(z_c | c)`` from the task
+    inference network over a context of the current task's transitions (eqs. 1-2), ``z_s ~ q(z_s | s)`` from the
+    state inference VAE (eqs. 3-4). Every ``episodes_per_task`` episodes an environment moves to another training task;
+    after each task the per-task parameters are blended into meta-parameters that initialise the next task
+    (eqs. 5-8). Both ``DTSInfer("MultiTaskCheetahVel-v0")`` and ``DTSInfer("MlpPolicy", env)`` work.
+
+    :param policy: ``"MlpPolicy"``, a policy class, or an env id (then ``MlpPolicy`` and that env)
+    :param env: the training env (an env with the task API, see :mod:`sb3_dtsinfer.envs`), an env id, or ``None``
+    :param learning_rate: learning rate of every network (constant or schedule)
+    :param buffer_size: total RL replay capacity, split evenly over the training tasks
+    :param learning_starts: steps of uniformly random actions before training starts
+    :param batch_size: RL transitions per gradient step, split evenly over ``task_batch_size`` tasks
+    :param tau: Polyak rate of the target networks
+    :param gamma: discount factor
+    :param train_freq: update the model every ``train_freq`` steps (int or ``(n, "step"/"episode")``)
+    :param gradient_steps: gradient steps per update (``-1``: as many as env steps collected)
+    :param action_noise: exploration noise (default: Gaussian with std ``exploration_noise`` in the scaled space)
+    :param exploration_noise: std of the default Gaussian exploration noise (the paper's ``N1``)
+    :param replay_buffer_class: must be ``None`` or :class:`MultiTaskReplayBuffer`
+    :param replay_buffer_kwargs: extra keyword arguments of the replay buffer
+    :param optimize_memory_usage: not supported
+    :param n_steps: must be 1 (n-step returns are not supported)
+    :param policy_delay: actor and targets are updated every ``policy_delay`` critic updates
+    :param target_policy_noise: std of the target policy smoothing noise
+    :param target_noise_clip: clip of the target policy smoothing noise
+    :param use_task_inference: use Encoder1 and ``z_c`` (Table II "w/o z_c" when ``False``)
+    :param use_state_inference: use Encoder2 + Decoder and ``z_s`` (Table II "w/o z_s" when ``False``)
+    :param use_meta_prior: blend meta-parameters and start each task from them (Table II "w/o prior" when ``False``)
+    :param kl_weight: weight of ``KL(q(z_c | c) || N(0, I))`` in the Encoder1 loss (eq. 2)
+    :param state_kl_weight: weight of ``KL(q(z_s | s) || N(0, I))`` in the VAE loss (eq. 4)
+    :param task_batch_size: tasks per gradient step (each with its own context and ``z_c``)
+    :param context_batch_size: context transitions per task per gradient step
+    :param context_capacity: transitions kept per task in the context buffer ``B_C``
+    :param context_update: ``"step"``: re-infer ``z_c`` after every transition; ``"episode"``: between episodes
+    :param episodes_per_task: episodes of one task's inner training before moving to another task
+    :param meta_tau: blending rate ``tau`` of eqs. (5)-(8)
+    :param meta_tasks_per_blend: ``n`` of eqs. (5)-(8), how many of the latest tasks enter each blend
+    :param stats_window_size: window of the rollout statistics
+    :param tensorboard_log: tensorboard log folder
+    :param policy_kwargs: keyword arguments of :class:`DTSInferPolicy` (``net_arch``, ``task_latent_dim``, ...)
+    :param verbose: verbosity level
+    :param seed: random seed
+    :param device: torch device (``"cpu"``, ``"cuda"``, ``"auto"``)
+    :param _init_setup_model: build the networks now
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy: DTSInferPolicy
+    replay_buffer: MultiTaskReplayBuffer
+
+    def __init__(
+        self,
+        policy: str | type[DTSInferPolicy] = "MlpPolicy",
+        env: GymEnv | str | None = None,
+        learning_rate: float | Schedule = 1e-3,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 1000,
+        batch_size: int = 256,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        action_noise: ActionNoise | None = None,
+        exploration_noise: float = 0.1,
+        replay_buffer_class: type[MultiTaskReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        policy_delay: int = 2,
+        target_policy_noise: float = 0.2,
+        target_noise_clip: float = 0.5,
+        use_task_inference: bool = True,
+        use_state_inference: bool = True,
+        use_meta_prior: bool = True,
+        kl_weight: float = 0.1,
+        state_kl_weight: float = 1.0,
+        task_batch_size: int = 8,
+        context_batch_size: int = 32,
+        context_capacity: int = 400,
+        context_update: str = "step",
+        episodes_per_task: int = 2,
+        meta_tau: float = 0.5,
+        meta_tasks_per_blend: int = 1,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        if env is None and isinstance(policy, str) and policy not in self.policy_aliases:
+            policy, env = "MlpPolicy", policy  # DTSInfer("MultiTaskCheetahVel-v0")
+        if n_steps != 1:
+            raise ValueError(f"DTSInfer does not support n-step returns: n_steps must be 1, got {n_steps}")
+        if replay_buffer_class not in (None, MultiTaskReplayBuffer):
+            raise ValueError(f"DTSInfer needs MultiTaskReplayBuffer (per-task buffers), got {replay_buffer_class}")
+        for name, value in (("kl_weight", kl_weight), ("state_kl_weight", state_kl_weight)):
+            if value < 0:
+                raise ValueError(f"{name} must be >= 0, got {value}")
+        for name, value in (
+            ("task_batch_size", task_batch_size),
+            ("context_batch_size", context_batch_size),
+            ("context_capacity", context_capacity),
+        ):
+            if int(value) < 1:
+                raise ValueError(f"{name} must be >= 1, got {value}")
+        if batch_size < task_batch_size:
+            raise ValueError(f"batch_size ({batch_size}) must be >= task_batch_size ({task_batch_size})")
+        self._check_meta_arguments(episodes_per_task, context_update)
+        env = maybe_make_env(env, verbose)
+        if env is not None:
+            self._check_spaces(env.observation_space, env.action_space)
+        if use_meta_prior:
+            check_blend_arguments(meta_tau, meta_tasks_per_blend)
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=MultiTaskReplayBuffer,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=1,
+            policy_delay=policy_delay,
+            target_policy_noise=target_policy_noise,
+            target_noise_clip=target_noise_clip,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        self.exploration_noise = exploration_noise
+        self.use_task_inference = use_task_inference
+        self.use_state_inference = use_state_inference
+        self.use_meta_prior = use_meta_prior
+        self.kl_weight = kl_weight
+        self.state_kl_weight = state_kl_weight
+        self.task_batch_size = int(task_batch_size)
+        self.context_batch_size = int(context_batch_size)
+        self.context_capacity = int(context_capacity)
+        self.context_update = context_update
+        self.episodes_per_task = int(episodes_per_task)
+        self.meta_tau = meta_tau
+        self.meta_tasks_per_blend = int(meta_tasks_per_blend)
+        self.train_tasks = train_tasks_of(self.env, require=use_task_inference)
+        if _init_setup_model:
+            self._setup_model()
+
+    @staticmethod
+    def _check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
+        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+            raise ValueError(f"DTSInfer needs a 1-D Box observation space, got {observation_space}")
+        if not isinstance(action_space, spaces.Box):
+            raise ValueError(f"DTSInfer needs a Box action space, got {action_space}")
+
+    def _setup_model(self) -> None:
+        if self.train_tasks is not None:  # after load() they come back from JSON, with lists for tuples
+            self.train_tasks = [canonical_task(task) for task in self.train_tasks]
+        self.replay_buffer_class = MultiTaskReplayBuffer
+        self.replay_buffer_kwargs = {
+            **self.replay_buffer_kwargs,
+            "tasks": self.train_tasks,
+            "context_capacity": self.context_capacity,
+            "seed": self.seed,
+        }
+        self.policy_kwargs = {
+            **self.policy_kwargs,
+            "use_task_inference": self.use_task_inference,
+            "use_state_inference": self.use_state_inference,
+        }
+        if self.action_noise is None and self.exploration_noise > 0:
+            n_actions = int(np.prod(self.action_space.shape))
+            self.action_noise = NormalActionNoise(np.zeros(n_actions), self.exploration_noise * np.ones(n_actions))
+        super()._setup_model()
+        self.task_rng = np.random.default_rng(self.seed)
+        self.meta_parameters = (
+            MetaParameters(self.meta_networks(), self.meta_tau, self.meta_tasks_per_blend).to(self.device)
+            if self.use_meta_prior
+            else None
+        )
+        self.reset_task_inference(self.n_envs)
+
+    # ----- the interface of MetaRLAlgorithm -------------------------------------------------------------------------
+    def meta_networks(self) -> dict[str, nn.Module]:
+        """Actor (theta, eq. 5), critics (w, eq. 6), state VAE (phi, eq. 7) and task encoder (varphi, eq. 8)."""
+        networks: dict[str, nn.Module] = {"actor": self.actor, "critic": self.critic}
+        if self.policy.state_vae is not None:
+            networks["state_vae"] = self.policy.state_vae
+        if self.policy.task_encoder is not None:
+            networks["task_encoder"] = self.policy.task_encoder
+        return networks
+
+    def sync_targets(self) -> None:
+        self.actor_target.load_state_dict(self.actor.state_dict())
+        self.critic_target.load_state_dict(self.critic.state_dict())
+
+    # ----- training ------------------------------------------------------------------------------------------------
+    def _optimizers(self) -> list[th.optim.Optimizer]:
+        return [self.actor.optimizer, *self._critic_side_optimizers()]
+
+    def _infer_batch_task_latent(self, task_ids: np.ndarray) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """Eq. (1): ``z_c ~ q(z_c | c)`` per task from a context batch of its buffer ``B_C``, with the KL and std.
+
+        With ``context_update="step"`` each task's context keeps a uniformly random number (0 to
+        ``context_batch_size``) of its transitions, so the critic learns from the posteriors seen inside an episode.
+        """
+        n_tasks = len(task_ids)
+        if not self.uses_task_inference:
+            empty = th.zeros(n_tasks, 0, device=self.device)
+            return empty, th.zeros((), device=self.device), th.zeros((), device=self.device)
+        context = self.replay_buffer.sample_context(task_ids, self.context_batch_size, self._vec_normalize_env)
+        rows = self.context_rows_from_batch(context)
+        mask = None
+        if self.context_update == "step":
+            sizes = th.randint(0, self.context_batch_size + 1, (n_tasks, 1), device=self.device)
+            mask = (th.arange(self.context_batch_size, device=self.device) < sizes).float()
+        mean, variance = self.policy.task_encoder.posterior(rows, mask)
+        z_c = mean + variance.sqrt() * th.randn_like(mean)
+        return z_c, kl_to_standard_normal(mean, variance).mean(), variance.sqrt().mean()
+
+    @staticmethod
+    def context_rows_from_batch(batch: TaskBatch) -> th.Tensor:
+        """``[s, a, r, s']`` rows of a per-task batch: ``(n_tasks, n, context_dim)``."""
+        return th.cat([batch.observations, batch.actions, batch.rewards.unsqueeze(-1), batch.next_observations], dim=-1)
+
+    def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self._optimizers())
+        n_tasks = min(self.task_batch_size, batch_size)
+        per_task = batch_size // n_tasks
+        sums = {
+            key: th.zeros((), device=self.device)
+            for key in ("critic", "actor", "task_kl", "z_c_std", "vae_kl", "vae_recon")
+        }
+        n_actor_updates = 0
+        for _ in range(gradient_steps):
+            self._n_updates += 1
+            task_ids = self.replay_buffer.sample_tasks(n_tasks)
+            batch = self.replay_buffer.sample_task_batch(task_ids, per_task, self._vec_normalize_env)
+            obs, actions, next_obs = (field.flatten(0, 1) for field in batch[:3])
+            rewards, dones = batch.rewards.reshape(-1, 1), batch.dones.reshape(-1, 1)
+
+            z_c, task_kl, z_c_std = self._infer_batch_task_latent(task_ids)
+            z_c = z_c.repeat_interleave(per_task, dim=0)
+            vae_loss, z_s, next_z_s = self._state_inference(obs, next_obs, sums)
+            decision = self._decision_input(obs, z_s, z_c)
+            next_decision = self._decision_input(next_obs, next_z_s, z_c.detach())
+
+            with th.no_grad():
+                noise = actions.clone().normal_(0, self.target_policy_noise)
+                noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
+                next_actions = (self.actor_target(next_decision) + noise).clamp(-1, 1)
+                next_q = th.min(th.cat(self.critic_target(next_decision, next_actions), dim=1), dim=1, keepdim=True)[0]
+                target_q = rewards + (1 - dones) * self.gamma * next_q
+
+            critic_loss = sum(F.mse_loss(q, target_q) for q in self.critic(decision, actions))
+            # eq. (2): Encoder1 is trained by the critic loss (through z_c) plus the weighted KL to the prior;
+            # eq. (4): the VAE loss touches only Encoder2 + Decoder (z_s is detached), so one backward serves all three
+            loss = critic_loss + self.kl_weight * task_kl + vae_loss
+            critic_side = self._critic_side_optimizers()
+            for optimizer in critic_side:
+                optimizer.zero_grad()
+            loss.backward()
+            for optimizer in critic_side:
+                optimizer.step()
+            sums["critic"] += critic_loss.detach()
+            sums["task_kl"] += task_kl.detach()
+            sums["z_c_std"] += z_c_std.detach()
+
+            if self._n_updates % self.policy_delay == 0:
+                actor_input = decision.detach()  # the actor sees a detached z_c (and z_s)
+                actor_loss = -self.critic.q1_forward(actor_input, self.actor(actor_input)).mean()
+                self.actor.optimizer.zero_grad()
+                actor_loss.backward()
+                self.actor.optimizer.step()
+                sums["actor"] += actor_loss.detach()
+                n_actor_updates += 1
+                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+        self._record_train_logs(sums, gradient_steps, n_actor_updates)
+
+    def _critic_side_optimizers(self) -> list[th.optim.Optimizer]:
+        """Optimizers stepped after every critic update: critics, Encoder1, Encoder2 + Decoder."""
+        modules = [self.critic, self.policy.task_encoder, self.policy.state_vae]
+        return [module.optimizer for module in modules if module is not None]
+
+    def _state_inference(
+        self, obs: th.Tensor, next_obs: th.Tensor, sums: dict[str, th.Tensor]
+    ) -> tuple[th.Tensor, th.Tensor | None, th.Tensor | None]:
+        """Eq. (4) on ``[s; s']`` in one pass: the VAE loss and the sampled (detached) ``z_s`` and ``z_s'``."""
+        vae = self.policy.state_vae
+        if vae is None:
+            return th.zeros((), device=self.device), None, None
+        vae_kl, reconstruction, z_s = vae.loss(th.cat([obs, next_obs], dim=0))
+        sums["vae_kl"] += vae_kl.detach()
+        sums["vae_recon"] += reconstruction.detach()
+        z_s = z_s.detach()
+        return self.state_kl_weight * vae_kl + reconstruction, z_s[: len(obs)], z_s[len(obs) :]
+
+    @staticmethod
+    def _decision_input(obs: th.Tensor, z_s: th.Tensor | None, z_c: th.Tensor) -> th.Tensor:
+        """``[s, z_s, z_c]`` (``z_s`` left out without state inference; ``z_c`` is empty without task inference)."""
+        return th.cat([obs, z_c] if z_s is None else [obs, z_s, z_c], dim=-1)
+
+    def _record_train_logs(self, sums: dict[str, th.Tensor], gradient_steps: int, n_actor_updates: int) -> None:
+        """Log the mean losses of this ``train()`` call (one device sync for all of them)."""
+        values = {key: value.item() for key, value in sums.items()}
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/critic_loss", values["critic"] / gradient_steps)
+        if n_actor_updates:
+            self.logger.record("train/actor_loss", values["actor"] / n_actor_updates)
+        if self.uses_task_inference:
+            self.logger.record("train/task_kl", values["task_kl"] / gradient_steps)
+            self.logger.record("train/z_c_posterior_std", values["z_c_std"] / gradient_steps)
+        if self.policy.state_vae is not None:
+            self.logger.record("train/vae_kl", values["vae_kl"] / gradient_steps)
+            self.logger.record("train/vae_reconstruction", values["vae_recon"] / gradient_steps)
+
+    def learn(
+        self,
+        total_timesteps: int = DEFAULT_TOTAL_TIMESTEPS,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "DTSInfer",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> DTSInfer:
+        """Train for ``total_timesteps`` env steps (default: the paper's 1M); see SB3's ``learn``.
+
+        The task-switching / meta-blending callback is attached automatically, before ``callback``.
+        """
+        return super().learn(
+            total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    # ----- save / load ---------------------------------------------------------------------------------------------
+    def _excluded_save_params(self) -> list[str]:
+        return [
+            *super()._excluded_save_params(),
+            "meta_parameters",
+            "online_posterior",
+            "_latent_noise",
+            "_episode_mean",
+            "_episode_variance",
+        ]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, tensors = super()._get_torch_save_params()
+        if self.policy.task_encoder is not None:
+            state_dicts.append("policy.task_encoder.optimizer")
+        if self.policy.state_vae is not None:
+            state_dicts.append("policy.state_vae.optimizer")
+        if self.meta_parameters is not None:
+            state_dicts.append("meta_parameters")
+        return state_dicts, tensors

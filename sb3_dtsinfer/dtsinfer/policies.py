@@ -1,0 +1,253 @@
+"""DTS-Infer networks: the state inference VAE (Encoder2 + Decoder) and the TD3 policy acting on ``[s, z_s, z_c]``."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.torch_layers import FlattenExtractor, create_mlp
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from stable_baselines3.td3.policies import Actor, TD3Policy
+from torch import nn
+from torch.nn import functional as F
+
+from sb3_dtsinfer.common.critics import BatchedCritic
+from sb3_dtsinfer.common.task_encoder import TaskEncoder, kl_to_standard_normal
+
+#: Smallest variance of ``q(z_s | s)``.
+MIN_STATE_VARIANCE = 1e-6
+
+
+class StateVAE(nn.Module):
+    """State inference network: Encoder2 ``q(z_s | s)`` and Decoder ``p(s | z_s)`` (paper eqs. 3-4).
+
+    The decoder is a unit-variance Gaussian, so ``-log p(s | z_s)`` is half the squared error up to a constant.
+
+    :param obs_dim: observation size
+    :param latent_dim: size of ``z_s``
+    :param net_arch: hidden layer sizes of the encoder (the decoder mirrors them)
+    :param activation_fn: activation between hidden layers
+    """
+
+    def __init__(self, obs_dim: int, latent_dim: int, net_arch: list[int], activation_fn: type[nn.Module] = nn.ReLU):
+        super().__init__()
+        if latent_dim <= 0:
+            raise ValueError(f"The state latent size must be positive, got {latent_dim}")
+        self.latent_dim = latent_dim
+        self.encoder = nn.Sequential(*create_mlp(obs_dim, 2 * latent_dim, net_arch, activation_fn))
+        self.decoder = nn.Sequential(*create_mlp(latent_dim, obs_dim, list(reversed(net_arch)), activation_fn))
+
+    def encode(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Mean and variance of ``q(z_s | s)``."""
+        mean, raw_variance = self.encoder(obs).split(self.latent_dim, dim=-1)
+        return mean, F.softplus(raw_variance) + MIN_STATE_VARIANCE
+
+    def latent(self, obs: th.Tensor, deterministic: bool) -> th.Tensor:
+        """``z_s``: the posterior mean when ``deterministic``, else a sample."""
+        mean, variance = self.encode(obs)
+        return mean if deterministic else mean + variance.sqrt() * th.randn_like(mean)
+
+    def loss(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """Eq. (4): batch means of ``KL(q(z_s | s) || N(0, I))`` and of ``-log p(s | z_s)``, and the sampled ``z_s``.
+
+        :param obs: ``(batch, obs_dim)``
+        :return: ``(kl, reconstruction, z_s)``
+        """
+        mean, variance = self.encode(obs)
+        z_s = mean + variance.sqrt() * th.randn_like(mean)
+        reconstruction = 0.5 * (self.decoder(z_s) - obs).square().sum(dim=-1).mean()
+        return kl_to_standard_normal(mean, variance).mean(), reconstruction, z_s
+
+
+class DTSInferPolicy(TD3Policy):
+    """TD3 policy whose actor, twin critics and their targets act on ``[s, z_s, z_c]``.
+
+    Holds the task inference network (Encoder1, :class:`~sb3_dtsinfer.common.task_encoder.TaskEncoder`) and the state
+    inference network (:class:`StateVAE`), each with its own optimizer. ``z_c`` for acting is set from outside with
+    :meth:`set_task_latent` (the prior mean, zeros, until a posterior is set); ``predict()`` uses it.
+
+    :param observation_space: the env's 1-D Box observation space
+    :param action_space: the env's Box action space
+    :param lr_schedule: learning rate schedule (shared by all optimizers)
+    :param net_arch: actor/critic hidden layers (default ``[400, 300]``, as TD3)
+    :param activation_fn: activation of actor and critics
+    :param use_task_inference: build Encoder1 and feed ``z_c`` to the decision networks
+    :param use_state_inference: build Encoder2 + Decoder and feed ``z_s`` to the decision networks
+    :param task_latent_dim: size of ``z_c``
+    :param state_latent_dim: size of ``z_s``
+    :param task_encoder_arch: hidden layers of Encoder1
+    :param state_vae_arch: hidden layers of Encoder2 (the decoder mirrors them)
+    :param optimizer_class: optimizer of every network
+    :param optimizer_kwargs: extra optimizer arguments (default for Adam: ``{"fused": True}``)
+    :param n_critics: number of critics (2: TD3's twin critics)
+    :param layer_norm: layer normalisation in the hidden layers of actor and critics. It bounds what the networks can
+        extrapolate to: on PointNav (unbounded positions and quadratic rewards) plain TD3 MLPs often lock into running
+        away at full speed (tanh saturated), see ``docs/`` for the measurements
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        use_task_inference: bool = True,
+        use_state_inference: bool = True,
+        task_latent_dim: int = 5,
+        state_latent_dim: int = 8,
+        task_encoder_arch: list[int] | None = None,
+        state_vae_arch: list[int] | None = None,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 2,
+        layer_norm: bool = True,
+    ) -> None:
+        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+            raise ValueError(f"DTSInferPolicy needs a 1-D Box observation space, got {observation_space}")
+        for name, size in (("task_latent_dim", task_latent_dim), ("state_latent_dim", state_latent_dim)):
+            if int(size) <= 0:
+                raise ValueError(f"{name} must be a positive integer, got {size}")
+        self.use_task_inference = use_task_inference
+        self.use_state_inference = use_state_inference
+        self.layer_norm = layer_norm
+        self.task_latent_dim = int(task_latent_dim)
+        self.state_latent_dim = int(state_latent_dim)
+        self.task_encoder_arch = [128, 128] if task_encoder_arch is None else list(task_encoder_arch)
+        self.state_vae_arch = [32, 32] if state_vae_arch is None else list(state_vae_arch)
+        self.obs_dim = int(observation_space.shape[0])
+        self.action_dim = int(np.prod(action_space.shape))
+        #: the decision networks' input: [s, z_s, z_c]
+        self.decision_space = spaces.Box(-np.inf, np.inf, shape=(self.decision_dim,), dtype=np.float32)
+        if optimizer_kwargs is None and optimizer_class is th.optim.Adam:
+            optimizer_kwargs = {"fused": True}  # one kernel per step instead of several per tensor
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch=net_arch,
+            activation_fn=activation_fn,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            n_critics=n_critics,
+        )
+
+    @property
+    def z_s_dim(self) -> int:
+        """Size of ``z_s`` in the decision input (0 without state inference)."""
+        return self.state_latent_dim if self.use_state_inference else 0
+
+    @property
+    def z_c_dim(self) -> int:
+        """Size of ``z_c`` in the decision input (0 without task inference)."""
+        return self.task_latent_dim if self.use_task_inference else 0
+
+    @property
+    def decision_dim(self) -> int:
+        return self.obs_dim + self.z_s_dim + self.z_c_dim
+
+    @property
+    def context_dim(self) -> int:
+        """Size of one context transition ``(s, a, r, s')``."""
+        return 2 * self.obs_dim + self.action_dim + 1
+
+    def make_features_extractor(self) -> FlattenExtractor:
+        """The decision networks' features: the concatenation ``[s, z_s, z_c]`` built by :meth:`decision_input`."""
+        return FlattenExtractor(self.decision_space)
+
+    def make_actor(self, features_extractor: FlattenExtractor | None = None) -> Actor:
+        actor = super().make_actor(features_extractor)
+        if self.layer_norm:
+            modules = create_mlp(
+                actor.features_dim,
+                self.action_dim,
+                actor.net_arch,
+                actor.activation_fn,
+                squash_output=True,
+                post_linear_modules=[nn.LayerNorm],
+            )
+            actor.mu = nn.Sequential(*modules).to(self.device)
+        return actor
+
+    def make_critic(self, features_extractor: FlattenExtractor | None = None) -> BatchedCritic:
+        """Twin critics evaluated in one batched product per layer (see :class:`BatchedCritic`)."""
+        critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
+        return BatchedCritic(**critic_kwargs, layer_norm=self.layer_norm).to(self.device)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        super()._build(lr_schedule)
+        self.task_encoder: TaskEncoder | None = None
+        self.state_vae: StateVAE | None = None
+        if self.use_task_inference:
+            self.task_encoder = TaskEncoder(self.context_dim, self.task_latent_dim, self.task_encoder_arch).to(
+                self.device
+            )
+            self.task_encoder.optimizer = self.optimizer_class(
+                self.task_encoder.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+            )
+        if self.use_state_inference:
+            self.state_vae = StateVAE(self.obs_dim, self.state_latent_dim, self.state_vae_arch).to(self.device)
+            self.state_vae.optimizer = self.optimizer_class(
+                self.state_vae.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+            )
+        self.task_latent = th.zeros(1, self.z_c_dim, device=self.device)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        for key in ("features_extractor_class", "features_extractor_kwargs", "share_features_extractor"):
+            data.pop(key)
+        data.update(
+            use_task_inference=self.use_task_inference,
+            use_state_inference=self.use_state_inference,
+            task_latent_dim=self.task_latent_dim,
+            state_latent_dim=self.state_latent_dim,
+            task_encoder_arch=self.task_encoder_arch,
+            state_vae_arch=self.state_vae_arch,
+            layer_norm=self.layer_norm,
+        )
+        return data
+
+    def set_task_latent(self, z_c: th.Tensor | np.ndarray) -> None:
+        """Set the ``z_c`` that :meth:`predict` acts on: one row for all observations, or one per observation."""
+        z_c = th.as_tensor(z_c, dtype=th.float32, device=self.device).reshape(-1, self.z_c_dim)
+        self.task_latent = z_c
+
+    def reset_task_latent(self) -> None:
+        """Act on the prior mean (zeros) again."""
+        self.task_latent = th.zeros(1, self.z_c_dim, device=self.device)
+
+    def decision_input(self, obs: th.Tensor, z_c: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        """``[s, z_s, z_c]`` with ``z_s`` from Encoder2 (its mean when ``deterministic``), no gradient into Encoder2.
+
+        :param obs: ``(batch, obs_dim)``
+        :param z_c: ``(batch, z_c_dim)`` or ``(1, z_c_dim)`` (broadcast); ignored without task inference
+        :param deterministic: use the mean of ``q(z_s | s)``
+        """
+        parts = [obs]
+        if self.state_vae is not None:
+            with th.no_grad():
+                parts.append(self.state_vae.latent(obs, deterministic))
+        if self.use_task_inference:
+            parts.append(z_c.expand(obs.shape[0], -1) if z_c.shape[0] == 1 else z_c)
+        return th.cat(parts, dim=-1)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        obs = observation.float()
+        if self.use_task_inference and self.task_latent.shape[0] not in (1, obs.shape[0]):
+            raise ValueError(
+                f"The task latent has {self.task_latent.shape[0]} rows but predict() got {obs.shape[0]} observations"
+            )
+        return self.actor(self.decision_input(obs, self.task_latent, deterministic))
+
+    def set_training_mode(self, mode: bool) -> None:
+        if mode == self.training:
+            return  # SB3 switches modes around every predict() and train(): skip the walk when nothing changes
+        super().set_training_mode(mode)
+        for module in (self.task_encoder, self.state_vae):
+            if module is not None:
+                module.train(mode)
+
+
+MlpPolicy = DTSInferPolicy

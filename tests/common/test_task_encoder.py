@@ -1,0 +1,71 @@
+"""Encoder1: product-of-Gaussians posterior against a hand computation, KL against torch.distributions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+from torch.distributions import Normal, kl_divergence
+
+from sb3_dtsinfer.common.task_encoder import OnlinePosterior, TaskEncoder, kl_to_standard_normal, product_of_gaussians
+
+
+def test_product_of_gaussians_matches_hand_computation() -> None:
+    means = th.tensor([[[1.0, -2.0], [3.0, 0.5]]])  # one task, two factors, latent size 2
+    variances = th.tensor([[[0.5, 2.0], [0.25, 1.0]]])
+    mean, variance = product_of_gaussians(means, variances)
+    # prior N(0, 1) times both factors: precision 1 + 1/0.5 + 1/0.25 = 7 (dim 0), 1 + 1/2 + 1 = 2.5 (dim 1)
+    expected_variance = th.tensor([[1 / 7, 1 / 2.5]])
+    expected_mean = th.tensor([[(1.0 / 0.5 + 3.0 / 0.25) / 7, (-2.0 / 2.0 + 0.5 / 1.0) / 2.5]])
+    th.testing.assert_close(variance, expected_variance)
+    th.testing.assert_close(mean, expected_mean)
+
+
+def test_product_with_mask_drops_factors_and_empty_context_is_the_prior() -> None:
+    means, variances = th.randn(3, 4, 5), th.rand(3, 4, 5) + 0.1
+    mask = th.tensor([[1.0, 1.0, 0.0, 0.0], [1.0, 1.0, 1.0, 1.0], [0.0, 0.0, 0.0, 0.0]])
+    mean, variance = product_of_gaussians(means, variances, mask)
+    first_two = product_of_gaussians(means[:1, :2], variances[:1, :2])
+    th.testing.assert_close(mean[0], first_two[0][0])
+    th.testing.assert_close(variance[0], first_two[1][0])
+    th.testing.assert_close(mean[2], th.zeros(5))
+    th.testing.assert_close(variance[2], th.ones(5))
+
+
+def test_kl_matches_torch_distributions() -> None:
+    mean, variance = th.randn(6, 5), th.rand(6, 5) * 3 + 0.05
+    expected = kl_divergence(Normal(mean, variance.sqrt()), Normal(th.zeros(5), th.ones(5))).sum(-1)
+    th.testing.assert_close(kl_to_standard_normal(mean, variance), expected)
+
+
+def test_encoder_shapes_and_positive_variances() -> None:
+    encoder = TaskEncoder(context_dim=7, latent_dim=3, net_arch=[16])
+    factor_means, factor_variances = encoder(th.randn(4, 10, 7))
+    assert factor_means.shape == factor_variances.shape == (4, 10, 3)
+    assert (factor_variances > 0).all()
+    mean, variance = encoder.posterior(th.randn(4, 10, 7))
+    assert mean.shape == variance.shape == (4, 3)
+    with pytest.raises(ValueError, match="latent size"):
+        TaskEncoder(7, 0, [16])
+
+
+def test_online_posterior_equals_batch_product() -> None:
+    means, variances = th.randn(2, 6, 3), th.rand(2, 6, 3) + 0.2
+    online = OnlinePosterior(n_envs=2, latent_dim=3)
+    for step in range(6):
+        online.add(means[:, step], variances[:, step])
+    batch_mean, batch_variance = product_of_gaussians(means, variances)
+    online_mean, online_variance = online.distribution()
+    th.testing.assert_close(online_mean, batch_mean)
+    th.testing.assert_close(online_variance, batch_variance)
+    online.reset([1])
+    mean, variance = online.distribution()
+    th.testing.assert_close(mean[1], th.zeros(3))
+    th.testing.assert_close(variance[1], th.ones(3))
+    assert online.n_transitions.tolist() == [6, 0]
+    online.add(means[:1, 0], variances[:1, 0], th.tensor([1]))
+    np.testing.assert_allclose(
+        online.distribution()[0][1].numpy(),
+        product_of_gaussians(means[:1, :1], variances[:1, :1])[0][0].numpy(),
+        rtol=1e-6,
+    )

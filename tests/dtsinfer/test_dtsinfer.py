@@ -1,0 +1,215 @@
+"""DTSInfer: construction, ablations, errors, training, VecEnvs, logging, save/load."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+from sb3_dtsinfer import DTSInfer
+from sb3_dtsinfer.common.buffers import MultiTaskReplayBuffer
+from sb3_dtsinfer.common.meta import MetaTaskCallback
+
+POINT = "MultiTaskPointNav-v0"
+
+
+def test_both_call_forms(tiny_kwargs) -> None:
+    by_id = DTSInfer(POINT, **tiny_kwargs())
+    by_policy = DTSInfer("MlpPolicy", gym.make(POINT), **tiny_kwargs())
+    for model in (by_id, by_policy):
+        assert model.train_tasks == gym.make(POINT).unwrapped.train_tasks
+        assert isinstance(model.replay_buffer, MultiTaskReplayBuffer)
+        assert model.replay_buffer.n_tasks == 80
+
+
+def test_decision_networks_act_on_state_and_both_latents(tiny_kwargs) -> None:
+    model = DTSInfer(POINT, **tiny_kwargs())
+    policy = model.policy
+    assert policy.decision_dim == 2 + 8 + 3  # [s, z_s, z_c]
+    for actor in (model.actor, model.actor_target):
+        assert actor.mu[0].in_features == policy.decision_dim
+    for critic in (model.critic, model.critic_target):
+        assert critic.weights[0].shape == (2, policy.decision_dim + 2, 32)
+    assert set(model.meta_networks()) == {"actor", "critic", "state_vae", "task_encoder"}
+
+
+@pytest.mark.parametrize(
+    ("flags", "decision_dim", "networks"),
+    [
+        ({"use_task_inference": False}, 2 + 8, {"actor", "critic", "state_vae"}),
+        ({"use_state_inference": False}, 2 + 3, {"actor", "critic", "task_encoder"}),
+        ({"use_meta_prior": False}, 2 + 8 + 3, None),
+        ({"use_task_inference": False, "use_state_inference": False, "use_meta_prior": False}, 2, None),
+    ],
+)
+def test_ablation_flags(tiny_kwargs, flags: dict, decision_dim: int, networks: set | None) -> None:
+    model = DTSInfer(POINT, **tiny_kwargs(**flags))
+    assert model.policy.decision_dim == decision_dim
+    assert (model.policy.task_encoder is None) == (not flags.get("use_task_inference", True))
+    assert (model.policy.state_vae is None) == (not flags.get("use_state_inference", True))
+    if networks is None:
+        assert model.meta_parameters is None
+    else:
+        assert set(model.meta_networks()) == networks
+    model.learn(300)
+    assert model.num_timesteps == 300
+
+
+def test_all_flags_off_is_plain_td3_on_the_observation(tiny_kwargs) -> None:
+    model = DTSInfer(POINT, **tiny_kwargs(use_task_inference=False, use_state_inference=False, use_meta_prior=False))
+    obs = th.rand(5, 2)
+    with th.no_grad():
+        np.testing.assert_allclose(model.policy._predict(obs, deterministic=True), model.actor(obs))
+        q_values = model.critic(obs, th.zeros(5, 2))
+    assert len(q_values) == 2
+    parameter_names = {name.split(".")[0] for name, _ in model.policy.named_parameters()}
+    assert parameter_names == {"actor", "actor_target", "critic", "critic_target"}
+
+
+def test_single_task_env_without_task_api(tiny_kwargs) -> None:
+    with pytest.raises(ValueError, match="task API"):
+        DTSInfer("MlpPolicy", "Pendulum-v1", **tiny_kwargs())
+    model = DTSInfer("MlpPolicy", "Pendulum-v1", **tiny_kwargs(use_task_inference=False))
+    assert model.train_tasks is None and model.replay_buffer.n_tasks == 1
+    model.learn(250)
+    assert model.replay_buffer.size() == 250
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "message"),
+    [
+        ({"kl_weight": -0.1}, ValueError, "kl_weight"),
+        ({"state_kl_weight": -1.0}, ValueError, "state_kl_weight"),
+        ({"policy_kwargs": {"task_latent_dim": 0}}, ValueError, "task_latent_dim"),
+        ({"policy_kwargs": {"state_latent_dim": -2}}, ValueError, "state_latent_dim"),
+        ({"n_steps": 3}, ValueError, "n-step"),
+        ({"meta_tau": 0.6, "meta_tasks_per_blend": 2}, ValueError, "negative weight"),
+        ({"context_update": "sometimes"}, ValueError, "context_update"),
+        ({"episodes_per_task": 0}, ValueError, "episodes_per_task"),
+        ({"context_batch_size": 0}, ValueError, "context_batch_size"),
+        ({"task_batch_size": 64, "batch_size": 32}, ValueError, "task_batch_size"),
+    ],
+)
+def test_invalid_arguments(tiny_kwargs, kwargs: dict, error: type, message: str) -> None:
+    with pytest.raises(error, match=message):
+        DTSInfer(POINT, **tiny_kwargs(**kwargs))
+
+
+def test_unsupported_spaces(tiny_kwargs) -> None:
+    with pytest.raises(ValueError, match="Box action space"):
+        DTSInfer("MlpPolicy", "CartPole-v1", **tiny_kwargs(use_task_inference=False))
+    with pytest.raises(ValueError, match="1-D Box observation space"):
+        DTSInfer("MlpPolicy", "FrozenLake-v1", **tiny_kwargs(use_task_inference=False))
+
+
+def test_tasks_switch_every_block_and_posteriors_reset(tiny_kwargs) -> None:
+    model = DTSInfer(POINT, **tiny_kwargs(episodes_per_task=2))
+    seen_tasks: list[tuple] = []
+
+    class RecordTasks(MetaTaskCallback):
+        pass
+
+    def record(locals_: dict, _globals: dict) -> bool:
+        if locals_["dones"][0]:
+            seen_tasks.append(tuple(locals_["infos"][0]["task"]["goal"]))
+        return True
+
+    model.learn(200 * 8, callback=record)
+    assert len(seen_tasks) == 8
+    assert all(seen_tasks[i] == seen_tasks[i + 1] for i in range(0, 8, 2)), "a task lasts episodes_per_task episodes"
+    assert len(set(seen_tasks)) >= 3, "blocks move to other training tasks"
+    assert all(task in {tuple(t["goal"]) for t in model.train_tasks} for task in seen_tasks)
+
+
+def test_step_mode_posterior_follows_the_context(tiny_kwargs) -> None:
+    model = DTSInfer(POINT, **tiny_kwargs(context_update="step"))
+    model.learn(150)  # the training callback leaves the policy on the prior
+    th.testing.assert_close(model.policy.task_latent, th.zeros(1, 3))
+    model.reset_task_inference(1)
+    model.start_episodes([0], sample_latent=False)
+    model.update_acting_latent()
+    th.testing.assert_close(model.policy.task_latent, th.zeros(1, 3))
+    rows = model.context_rows(np.zeros((1, 2)), np.ones((1, 2)), np.array([-1.0]), np.full((1, 2), 0.1))
+    model.observe_context(rows)
+    model.update_acting_latent()
+    expected = model.policy.task_encoder.posterior(rows.unsqueeze(1))[0]
+    th.testing.assert_close(model.policy.task_latent, expected.detach())
+    model.context_update = "episode"
+    model.update_acting_latent()
+    th.testing.assert_close(model.policy.task_latent, th.zeros(1, 3)), "episode mode waits for the next episode"
+
+
+def test_training_logs_every_loss(tiny_kwargs, tmp_path: Path) -> None:
+    model = DTSInfer(POINT, **tiny_kwargs())
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(400, log_interval=1)
+    header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
+    for key in ("critic_loss", "actor_loss", "task_kl", "z_c_posterior_std", "vae_kl", "vae_reconstruction"):
+        assert f"train/{key}" in header
+
+
+def test_only_critic_gradients_reach_the_task_encoder(tiny_kwargs) -> None:
+    model = DTSInfer(POINT, **tiny_kwargs(kl_weight=0.0, learning_starts=10))
+    model.learn(210)
+    encoder = model.policy.task_encoder
+    before = [p.detach().clone() for p in encoder.parameters()]
+    model.policy.task_encoder.optimizer.zero_grad()
+    model.actor.optimizer.step = lambda *a, **k: None  # type: ignore[method-assign]
+    model._n_updates = 1  # the next update is an actor update (policy_delay=2)
+    model.train(1, model.batch_size)
+    assert any(not th.equal(a, b) for a, b in zip(before, encoder.parameters(), strict=True)), (
+        "critic loss moves Encoder1"
+    )
+
+
+def test_learns_on_point_nav(tiny_kwargs) -> None:
+    """A short run: the training return of the last episodes beats the first (random) ones."""
+    model = DTSInfer(POINT, **tiny_kwargs(learning_starts=400, batch_size=64, exploration_noise=0.3))
+    model.learn(4000)
+    returns = [info["r"] for info in model.ep_info_buffer]
+    assert np.mean(returns[-4:]) > np.mean(returns[:2])
+
+
+@pytest.mark.parametrize("vec_env_cls", [DummyVecEnv, SubprocVecEnv])
+def test_two_envs_each_with_its_own_task(tiny_kwargs, vec_env_cls: type) -> None:
+    env = make_vec_env(f"sb3_dtsinfer.envs:{POINT}", n_envs=2, seed=0, vec_env_cls=vec_env_cls)
+    try:
+        model = DTSInfer("MlpPolicy", env, **tiny_kwargs(episodes_per_task=1))
+        model.learn(800)
+        assert model.policy.task_latent.shape == (1, 3), "the policy is back on the prior after learn()"
+        filled = np.flatnonzero(model.replay_buffer.transitions.sizes)
+        assert len(filled) >= 4, "two envs, one task per episode: several tasks got data"
+        assert model.replay_buffer.size() == 800
+    finally:
+        env.close()
+
+
+def test_save_load_exact_and_training_continues(tiny_kwargs, tmp_path: Path) -> None:
+    model = DTSInfer(POINT, **tiny_kwargs())
+    model.learn(500)
+    model.save(tmp_path / "model.zip")
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    loaded = DTSInfer.load(tmp_path / "model.zip", env=gym.make(POINT), device="cpu")
+    for name, tensor in model.policy.state_dict().items():
+        th.testing.assert_close(loaded.policy.state_dict()[name], tensor, rtol=0, atol=0)
+    for name, tensor in model.meta_parameters.state_dict().items():
+        th.testing.assert_close(loaded.meta_parameters.state_dict()[name], tensor, rtol=0, atol=0)
+    for attribute in ("task_encoder", "state_vae"):
+        saved = getattr(model.policy, attribute).optimizer.state_dict()["state"]
+        restored = getattr(loaded.policy, attribute).optimizer.state_dict()["state"]
+        th.testing.assert_close(restored[0]["exp_avg"], saved[0]["exp_avg"])
+    obs = np.random.default_rng(0).uniform(-1, 1, size=(6, 2)).astype(np.float32)
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    assert loaded.train_tasks == model.train_tasks and loaded.context_update == model.context_update
+
+    loaded.load_replay_buffer(tmp_path / "buffer.pkl")
+    np.testing.assert_array_equal(loaded.replay_buffer.transitions.sizes, model.replay_buffer.transitions.sizes)
+    np.testing.assert_array_equal(loaded.replay_buffer.context.observations, model.replay_buffer.context.observations)
+    loaded.learn(300, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 800
