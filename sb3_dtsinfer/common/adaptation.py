@@ -109,7 +109,7 @@ def evaluate_adaptation(
     :param n_repeats: repetitions of the whole protocol (returns are averaged)
     :param sample_latent: act on a posterior sample ``z_c = mean + std * eps`` (one ``eps`` per episode, PEARL's
         posterior sampling); ``False``: on the posterior mean
-    :return: an :class:`AdaptationResult`
+    :return: an :class:`AdaptationResult`; the model's own posteriors and ``z_c`` are left as they were
     """
     if n_episodes < 1 or n_repeats < 1:
         raise ValueError(f"n_episodes and n_repeats must be >= 1, got {n_episodes} and {n_repeats}")
@@ -119,16 +119,18 @@ def evaluate_adaptation(
     tasks = [dict(task) for task in tasks]
     n_envs = vec_env.num_envs
     all_returns, latents = [], []
-    for _ in range(n_repeats):
-        repeat_returns, repeat_latents = [], []
-        for start in range(0, len(tasks), n_envs):
-            group: list[Task | None] = list(tasks[start : start + n_envs])
-            returns, latent = _run_episodes_on_tasks(model, vec_env, group, n_episodes, deterministic, sample_latent)
-            repeat_returns.append(returns)
-            repeat_latents.append(latent)
-        all_returns.append(np.concatenate(repeat_returns))
-        latents.append(np.concatenate(repeat_latents))
-    model.reset_task()
+    with model.separate_task_inference():
+        for _ in range(n_repeats):
+            repeat_returns, repeat_latents = [], []
+            for start in range(0, len(tasks), n_envs):
+                group: list[Task | None] = list(tasks[start : start + n_envs])
+                returns, latent = _run_episodes_on_tasks(
+                    model, vec_env, group, n_episodes, deterministic, sample_latent
+                )
+                repeat_returns.append(returns)
+                repeat_latents.append(latent)
+            all_returns.append(np.concatenate(repeat_returns))
+            latents.append(np.concatenate(repeat_latents))
     stacked = np.stack(all_returns)
     return AdaptationResult(stacked.mean(axis=0), tasks, stacked, np.stack(latents))
 

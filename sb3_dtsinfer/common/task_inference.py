@@ -14,7 +14,8 @@ with ``context_update="step"`` it is updated after every transition (the paper's
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -115,6 +116,19 @@ class MetaRLAlgorithm:
         self._latent_noise = th.zeros(n_envs, latent_dim, device=self.device)
         self._episode_mean = th.zeros(n_envs, latent_dim, device=self.device)
         self._episode_variance = th.ones(n_envs, latent_dim, device=self.device)
+
+    @contextmanager
+    def separate_task_inference(self) -> Iterator[None]:
+        """Run adaptation inside without touching the posteriors and ``z_c`` of training (restored on exit)."""
+        names = ("online_posterior", "_latent_noise", "_episode_mean", "_episode_variance")
+        saved = {name: getattr(self, name, None) for name in names}
+        task_latent = self.policy.task_latent
+        try:
+            yield
+        finally:
+            for name, value in saved.items():
+                setattr(self, name, value)
+            self.policy.task_latent = task_latent
 
     def reset_posterior(self, env_indices: Sequence[int] | np.ndarray | None = None) -> None:
         """Forget the context of the given environments (all by default)."""

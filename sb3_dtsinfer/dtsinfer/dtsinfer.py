@@ -55,6 +55,10 @@ class DTSInfer(MetaRLAlgorithm, TD3):
     :param policy_delay: actor and targets are updated every ``policy_delay`` critic updates
     :param target_policy_noise: std of the target policy smoothing noise
     :param target_noise_clip: clip of the target policy smoothing noise
+    :param action_l2: weight of ``mean(a^2)`` (scaled actions) added to the actor loss, as in HER's DDPG. Early in
+        training the critic's action gradients are mostly noise, which Adam turns into a steady drift of the actor
+        into tanh saturation; on PointNav the point then runs away at full speed for thousands of steps. The penalty
+        keeps actions moderate until the critic's gradients are real
     :param use_task_inference: use Encoder1 and ``z_c`` (Table II "w/o z_c" when ``False``)
     :param use_state_inference: use Encoder2 + Decoder and ``z_s`` (Table II "w/o z_s" when ``False``)
     :param use_meta_prior: blend meta-parameters and start each task from them (Table II "w/o prior" when ``False``)
@@ -101,10 +105,11 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         policy_delay: int = 2,
         target_policy_noise: float = 0.2,
         target_noise_clip: float = 0.5,
+        action_l2: float = 1.0,
         use_task_inference: bool = True,
         use_state_inference: bool = True,
         use_meta_prior: bool = True,
-        kl_weight: float = 0.1,
+        kl_weight: float = 0.01,
         state_kl_weight: float = 1.0,
         task_batch_size: int = 8,
         context_batch_size: int = 32,
@@ -127,7 +132,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
             raise ValueError(f"DTSInfer does not support n-step returns: n_steps must be 1, got {n_steps}")
         if replay_buffer_class not in (None, MultiTaskReplayBuffer):
             raise ValueError(f"DTSInfer needs MultiTaskReplayBuffer (per-task buffers), got {replay_buffer_class}")
-        for name, value in (("kl_weight", kl_weight), ("state_kl_weight", state_kl_weight)):
+        for name, value in (("kl_weight", kl_weight), ("state_kl_weight", state_kl_weight), ("action_l2", action_l2)):
             if value < 0:
                 raise ValueError(f"{name} must be >= 0, got {value}")
         for name, value in (
@@ -173,6 +178,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
             _init_setup_model=False,
         )
         self.exploration_noise = exploration_noise
+        self.action_l2 = action_l2
         self.use_task_inference = use_task_inference
         self.use_state_inference = use_state_inference
         self.use_meta_prior = use_meta_prior
@@ -312,7 +318,10 @@ class DTSInfer(MetaRLAlgorithm, TD3):
 
             if self._n_updates % self.policy_delay == 0:
                 actor_input = decision.detach()  # the actor sees a detached z_c (and z_s)
-                actor_loss = -self.critic.q1_forward(actor_input, self.actor(actor_input)).mean()
+                policy_actions = self.actor(actor_input)
+                actor_loss = -self.critic.q1_forward(actor_input, policy_actions).mean()
+                if self.action_l2 > 0:
+                    actor_loss = actor_loss + self.action_l2 * policy_actions.square().mean()
                 self.actor.optimizer.zero_grad()
                 actor_loss.backward()
                 self.actor.optimizer.step()
