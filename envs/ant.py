@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 from gymnasium.envs.mujoco.ant_v5 import AntEnv
 
-from .base import GoalTaskMixin, Task
+from .base import GoalTaskMixin, MujocoTaskMixin, Task
 
 #: Goals lie on a disk of this radius around the origin.
 GOAL_RADIUS = 3.0
@@ -17,7 +17,7 @@ ANT_CTRL_COST = 0.1
 ANT_CONTACT_COST = 0.5e-3
 
 
-class AntGoalEnv(GoalTaskMixin, AntEnv):
+class AntGoalEnv(GoalTaskMixin, MujocoTaskMixin, AntEnv):
     """gymnasium's Ant-v5 (frame skip 5, dt 0.05) walking to a hidden goal; it never terminates.
 
     - observation: ``qpos`` (15, torso x/y included: the reward depends on them) + ``qvel`` (14) = 29 dims;
@@ -67,16 +67,6 @@ class AntGoalEnv(GoalTaskMixin, AntEnv):
         angles = rng.uniform(0.0, 2.0 * np.pi, size=n_tasks)
         radii = GOAL_RADIUS * np.sqrt(rng.uniform(0.0, 1.0, size=n_tasks))
         return [{"goal": (float(r * np.cos(a)), float(r * np.sin(a)))} for a, r in zip(angles, radii, strict=True)]
-
-    def _get_obs(self) -> np.ndarray:
-        return self._with_oracle(AntEnv._get_obs(self))
-
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
-        self._begin_episode(options)
-        return AntEnv.reset(self, seed=seed, options=options)
-
-    def _get_reset_info(self) -> dict[str, Any]:
-        return {"task": dict(self._task)}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         self.do_simulation(action, self.frame_skip)

@@ -156,3 +156,20 @@ class GoalTaskMixin(MultiTaskMixin):
         if len(goal) != 2:
             raise ValueError(f"A goal has two coordinates, got {task['goal']!r}")
         return {"goal": goal}
+
+
+class MujocoTaskMixin(MultiTaskMixin):
+    """Task plumbing of the gymnasium MuJoCo families: oracle observation, task switching at reset, task in info.
+
+    Put it before the gymnasium env class in the bases; ``super()`` reaches that class's methods.
+    """
+
+    def _get_obs(self) -> np.ndarray:
+        return self._with_oracle(super()._get_obs())  # type: ignore[misc]
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        self._begin_episode(options)
+        return super().reset(seed=seed, options=options)  # type: ignore[misc]
+
+    def _get_reset_info(self) -> dict[str, Any]:
+        return {"task": dict(self._task)}

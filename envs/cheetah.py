@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
 
-from .base import MultiTaskMixin, Task
+from .base import MujocoTaskMixin, Task
 
 #: Weight of the control cost ``sum(a^2)`` in both cheetah rewards (PEARL).
 CHEETAH_CTRL_COST = 0.05
@@ -15,7 +15,7 @@ CHEETAH_CTRL_COST = 0.05
 MAX_VELOCITY = 3.0
 
 
-class _MultiTaskHalfCheetah(MultiTaskMixin, HalfCheetahEnv):
+class _MultiTaskHalfCheetah(MujocoTaskMixin, HalfCheetahEnv):
     """gymnasium's HalfCheetah-v5 (frame skip 5, dt 0.05, 17-dim observation ``qpos[1:] + qvel``) with a task.
 
     The reward is ``task_reward(v_x) - 0.05 * sum(a^2)`` with ``v_x = (x_after - x_before) / dt``; episodes never
@@ -40,16 +40,6 @@ class _MultiTaskHalfCheetah(MultiTaskMixin, HalfCheetahEnv):
     def task_reward(self, x_velocity: float) -> float:
         """The task-dependent part of the reward."""
         raise NotImplementedError
-
-    def _get_obs(self) -> np.ndarray:
-        return self._with_oracle(HalfCheetahEnv._get_obs(self))
-
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
-        self._begin_episode(options)
-        return HalfCheetahEnv.reset(self, seed=seed, options=options)
-
-    def _get_reset_info(self) -> dict[str, Any]:
-        return {"task": dict(self._task)}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         x_before = self.data.qpos[0]

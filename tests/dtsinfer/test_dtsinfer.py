@@ -13,8 +13,8 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from sb3_dtsinfer import DTSInfer
+from sb3_dtsinfer.common.adaptation import evaluate_adaptation
 from sb3_dtsinfer.common.buffers import MultiTaskReplayBuffer
-from sb3_dtsinfer.common.meta import MetaTaskCallback
 
 POINT = "MultiTaskPointNav-v0"
 
@@ -112,9 +112,6 @@ def test_tasks_switch_every_block_and_posteriors_reset(tiny_kwargs) -> None:
     model = DTSInfer(POINT, **tiny_kwargs(episodes_per_task=2))
     seen_tasks: list[tuple] = []
 
-    class RecordTasks(MetaTaskCallback):
-        pass
-
     def record(locals_: dict, _globals: dict) -> bool:
         if locals_["dones"][0]:
             seen_tasks.append(tuple(locals_["infos"][0]["task"]["goal"]))
@@ -169,11 +166,13 @@ def test_only_critic_gradients_reach_the_task_encoder(tiny_kwargs) -> None:
 
 
 def test_learns_on_point_nav(tiny_kwargs) -> None:
-    """A short run: the training return of the last episodes beats the first (random) ones."""
-    model = DTSInfer(POINT, **tiny_kwargs(learning_starts=400, batch_size=64, exploration_noise=0.3))
-    model.learn(4000)
-    returns = [info["r"] for info in model.ep_info_buffer]
-    assert np.mean(returns[-4:]) > np.mean(returns[:2])
+    """A short run: the meta-test return on held-out goals beats that of the untrained policy."""
+    model = DTSInfer(POINT, **tiny_kwargs(learning_starts=400, batch_size=64))
+    tasks = gym.make(POINT).unwrapped.test_tasks[:8]
+    before = evaluate_adaptation(model, gym.make(POINT), n_episodes=1, tasks=tasks).returns.mean()
+    model.learn(3000)
+    after = evaluate_adaptation(model, gym.make(POINT), n_episodes=1, tasks=tasks).returns.mean()
+    assert after > before
 
 
 @pytest.mark.parametrize("vec_env_cls", [DummyVecEnv, SubprocVecEnv])
