@@ -1,8 +1,18 @@
 """sb3-dtsinfer: DTS-Infer (meta-RL under task and state uncertainty) for Stable-Baselines3."""
 
 from sb3_dtsinfer import envs  # (registers the multi-task environments with gymnasium)
+from sb3_dtsinfer.common.adaptation import AdaptationResult, evaluate_adaptation
 from sb3_dtsinfer.common.meta import MetaParameters, MetaTaskCallback
 from sb3_dtsinfer.dtsinfer import DTSInfer, DTSInferPolicy
 from sb3_dtsinfer.version import __version__
 
-__all__ = ["DTSInfer", "DTSInferPolicy", "MetaParameters", "MetaTaskCallback", "__version__", "envs"]
+__all__ = [
+    "AdaptationResult",
+    "DTSInfer",
+    "DTSInferPolicy",
+    "MetaParameters",
+    "MetaTaskCallback",
+    "__version__",
+    "envs",
+    "evaluate_adaptation",
+]

@@ -379,7 +379,8 @@ class DTSInfer(MetaRLAlgorithm, TD3):
     ) -> DTSInfer:
         """Train for ``total_timesteps`` env steps (default: the paper's 1M); see SB3's ``learn``.
 
-        The task-switching / meta-blending callback is attached automatically, before ``callback``.
+        The task-switching / meta-blending callback is attached automatically, before ``callback``. Each call starts
+        every env on a fresh random training task (running episodes are cut short), with the posterior at the prior.
         """
         return super().learn(
             total_timesteps,

@@ -84,7 +84,7 @@ class DTSInferPolicy(TD3Policy):
     :param n_critics: number of critics (2: TD3's twin critics)
     :param layer_norm: layer normalisation in the hidden layers of actor and critics. It bounds what the networks can
         extrapolate to: on PointNav (unbounded positions and quadratic rewards) plain TD3 MLPs often lock into running
-        away at full speed (tanh saturated), see ``docs/`` for the measurements
+        away at full speed (tanh saturated); see ``docs/pointnav_investigation.md``
     """
 
     def __init__(
