@@ -59,6 +59,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         training the critic's action gradients are mostly noise, which Adam turns into a steady drift of the actor
         into tanh saturation; on PointNav the point then runs away at full speed for thousands of steps. The penalty
         keeps actions moderate until the critic's gradients are real
+    :param reward_scale: factor on the rewards in the critic targets (PEARL's reward scale); contexts keep raw rewards
     :param use_task_inference: use Encoder1 and ``z_c`` (Table II "w/o z_c" when ``False``)
     :param use_state_inference: use Encoder2 + Decoder and ``z_s`` (Table II "w/o z_s" when ``False``)
     :param use_meta_prior: blend meta-parameters and start each task from them (Table II "w/o prior" when ``False``)
@@ -106,6 +107,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         target_policy_noise: float = 0.2,
         target_noise_clip: float = 0.5,
         action_l2: float = 1.0,
+        reward_scale: float = 1.0,
         use_task_inference: bool = True,
         use_state_inference: bool = True,
         use_meta_prior: bool = True,
@@ -132,6 +134,8 @@ class DTSInfer(MetaRLAlgorithm, TD3):
             raise ValueError(f"DTSInfer does not support n-step returns: n_steps must be 1, got {n_steps}")
         if replay_buffer_class not in (None, MultiTaskReplayBuffer):
             raise ValueError(f"DTSInfer needs MultiTaskReplayBuffer (per-task buffers), got {replay_buffer_class}")
+        if reward_scale <= 0:
+            raise ValueError(f"reward_scale must be > 0, got {reward_scale}")
         for name, value in (("kl_weight", kl_weight), ("state_kl_weight", state_kl_weight), ("action_l2", action_l2)):
             if value < 0:
                 raise ValueError(f"{name} must be >= 0, got {value}")
@@ -179,6 +183,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         )
         self.exploration_noise = exploration_noise
         self.action_l2 = action_l2
+        self.reward_scale = reward_scale
         self.use_task_inference = use_task_inference
         self.use_state_inference = use_state_inference
         self.use_meta_prior = use_meta_prior
@@ -300,7 +305,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
                 noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
                 next_actions = (self.actor_target(next_decision) + noise).clamp(-1, 1)
                 next_q = th.min(th.cat(self.critic_target(next_decision, next_actions), dim=1), dim=1, keepdim=True)[0]
-                target_q = rewards + (1 - dones) * self.gamma * next_q
+                target_q = self.reward_scale * rewards + (1 - dones) * self.gamma * next_q
 
             critic_loss = sum(F.mse_loss(q, target_q) for q in self.critic(decision, actions))
             # eq. (2): Encoder1 is trained by the critic loss (through z_c) plus the weighted KL to the prior;

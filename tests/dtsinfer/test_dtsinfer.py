@@ -86,6 +86,8 @@ def test_single_task_env_without_task_api(tiny_kwargs) -> None:
     [
         ({"kl_weight": -0.1}, ValueError, "kl_weight"),
         ({"state_kl_weight": -1.0}, ValueError, "state_kl_weight"),
+        ({"action_l2": -1.0}, ValueError, "action_l2"),
+        ({"reward_scale": 0.0}, ValueError, "reward_scale"),
         ({"policy_kwargs": {"task_latent_dim": 0}}, ValueError, "task_latent_dim"),
         ({"policy_kwargs": {"state_latent_dim": -2}}, ValueError, "state_latent_dim"),
         ({"n_steps": 3}, ValueError, "n-step"),
