@@ -166,7 +166,9 @@ class MetaTaskCallback(BaseCallback):
         self.block_episode[env_index] += 1
         if self.block_episode[env_index] == self.model.episodes_per_task:
             self.model.end_task_training()
-            self.n_blends += int(self.model.meta_parameters is not None)
+            if self.model.meta_parameters is not None:
+                self.n_blends += 1
+                self.logger.record("meta/n_blends", self.n_blends)
             self.block_episode[env_index] = 0
             self.task_ids[env_index] = self.next_task_ids[env_index]
             self.model.reset_posterior([env_index])

@@ -151,6 +151,7 @@ def test_training_logs_every_loss(tiny_kwargs, tmp_path: Path) -> None:
     header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
     for key in ("critic_loss", "actor_loss", "task_kl", "z_c_posterior_std", "vae_kl", "vae_reconstruction"):
         assert f"train/{key}" in header
+    assert "meta/n_blends" in header
 
 
 def test_only_critic_gradients_reach_the_task_encoder(tiny_kwargs) -> None:
