@@ -401,6 +401,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         return [
             *super()._excluded_save_params(),
             "meta_parameters",
+            "task_rng",
             "online_posterior",
             "_latent_noise",
             "_episode_mean",
