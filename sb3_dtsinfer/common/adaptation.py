@@ -135,19 +135,26 @@ def evaluate_adaptation(
     return AdaptationResult(stacked.mean(axis=0), tasks, stacked, np.stack(latents))
 
 
-def task_readout_r2(latents: np.ndarray, task_arrays: np.ndarray) -> float:
-    """How well a linear map from ``z_c`` recovers the task: leave-one-out R^2 of a least-squares fit.
+def task_readout_r2(latents: np.ndarray, task_arrays: np.ndarray, n_neighbors: int = 3) -> float:
+    """How well the task can be read back from ``z_c``: leave-one-out R^2 of a nearest-neighbour read-out.
+
+    Each task's parameters are predicted as the mean of those of the ``n_neighbors`` tasks whose latents are nearest
+    to its own. Unlike a linear fit it makes no assumption on how the encoder lays the tasks out (learned codes are
+    often curved: on PointNav they carry ``|goal|^2`` as well as the goal), and it cannot overfit few tasks.
 
     :param latents: ``(n_tasks, z_c_dim)`` posterior means
     :param task_arrays: ``(n_tasks, task_dim)`` task parameters
-    :return: ``1 - SSE / SST`` over held-out predictions (1: perfect, <= 0: no information)
+    :param n_neighbors: neighbours averaged per prediction (``< n_tasks``)
+    :return: ``1 - SSE / SST`` over the held-out predictions (1: perfect, <= 0: no information)
     """
-    features = np.hstack([latents, np.ones((len(latents), 1))])
-    predictions = np.zeros_like(task_arrays, dtype=np.float64)
-    for held_out in range(len(latents)):
-        keep = np.arange(len(latents)) != held_out
-        weights, *_ = np.linalg.lstsq(features[keep], task_arrays[keep], rcond=None)
-        predictions[held_out] = features[held_out] @ weights
+    latents = np.asarray(latents, dtype=np.float64)
+    task_arrays = np.asarray(task_arrays, dtype=np.float64)
+    if not 1 <= n_neighbors < len(latents):
+        raise ValueError(f"n_neighbors must be in [1, n_tasks - 1] = [1, {len(latents) - 1}], got {n_neighbors}")
+    distances = np.square(latents[:, None, :] - latents[None, :, :]).sum(axis=-1)
+    np.fill_diagonal(distances, np.inf)
+    neighbours = np.argsort(distances, axis=1)[:, :n_neighbors]
+    predictions = task_arrays[neighbours].mean(axis=1)
     residual = np.sum((task_arrays - predictions) ** 2)
     total = np.sum((task_arrays - task_arrays.mean(axis=0)) ** 2)
     return float(1.0 - residual / total)

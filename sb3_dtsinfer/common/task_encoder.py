@@ -27,6 +27,8 @@ class TaskEncoder(nn.Module):
     :param latent_dim: size of the task latent ``z_c``
     :param net_arch: hidden layer sizes
     :param activation_fn: activation between hidden layers
+    :param reward_decoder_arch: hidden layers of an optional reward decoder ``r ~ f(s, a, s', z_c)`` (``None``: none),
+        an auxiliary that trains the encoder to carry what makes tasks differ (see :meth:`reward_loss`)
     """
 
     def __init__(
@@ -35,6 +37,7 @@ class TaskEncoder(nn.Module):
         latent_dim: int,
         net_arch: list[int],
         activation_fn: type[nn.Module] = nn.ReLU,
+        reward_decoder_arch: list[int] | None = None,
     ) -> None:
         super().__init__()
         if latent_dim <= 0:
@@ -42,6 +45,11 @@ class TaskEncoder(nn.Module):
         self.context_dim = context_dim
         self.latent_dim = latent_dim
         self.net = nn.Sequential(*create_mlp(context_dim, 2 * latent_dim, net_arch, activation_fn))
+        self.reward_decoder = (
+            None
+            if reward_decoder_arch is None
+            else nn.Sequential(*create_mlp(context_dim - 1 + latent_dim, 1, reward_decoder_arch, activation_fn))
+        )
 
     def forward(self, context: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Factors of each transition.
@@ -60,6 +68,20 @@ class TaskEncoder(nn.Module):
         :return: posterior means and variances, each ``(n_tasks, latent_dim)``
         """
         return product_of_gaussians(*self(context), mask=mask)
+
+    def reward_loss(self, transitions: th.Tensor, rewards: th.Tensor, z_c: th.Tensor) -> th.Tensor:
+        """Mean squared error of the reward decoder's ``r ~ f(s, a, s', z_c)`` on transitions of the latents' tasks.
+
+        The transitions are other ones than the context ``z_c`` was inferred from, so the latent must carry the
+        task's reward function, not an index of its context.
+
+        :param transitions: ``(batch, context_dim - 1)`` rows ``[s, a, s']``
+        :param rewards: ``(batch, 1)`` their rewards
+        :param z_c: ``(batch, latent_dim)`` the latent of each row's task
+        """
+        if self.reward_decoder is None:
+            raise ValueError("This TaskEncoder has no reward decoder (reward_decoder_arch=None)")
+        return F.mse_loss(self.reward_decoder(th.cat([transitions, z_c], dim=-1)), rewards)
 
 
 def product_of_gaussians(

@@ -112,6 +112,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         use_state_inference: bool = True,
         use_meta_prior: bool = True,
         kl_weight: float = 0.01,
+        reward_decoder_weight: float = 0.0,
         state_kl_weight: float = 1.0,
         task_batch_size: int = 8,
         context_batch_size: int = 32,
@@ -136,7 +137,12 @@ class DTSInfer(MetaRLAlgorithm, TD3):
             raise ValueError(f"DTSInfer needs MultiTaskReplayBuffer (per-task buffers), got {replay_buffer_class}")
         if reward_scale <= 0:
             raise ValueError(f"reward_scale must be > 0, got {reward_scale}")
-        for name, value in (("kl_weight", kl_weight), ("state_kl_weight", state_kl_weight), ("action_l2", action_l2)):
+        for name, value in (
+            ("kl_weight", kl_weight),
+            ("reward_decoder_weight", reward_decoder_weight),
+            ("state_kl_weight", state_kl_weight),
+            ("action_l2", action_l2),
+        ):
             if value < 0:
                 raise ValueError(f"{name} must be >= 0, got {value}")
         for name, value in (
@@ -188,6 +194,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         self.use_state_inference = use_state_inference
         self.use_meta_prior = use_meta_prior
         self.kl_weight = kl_weight
+        self.reward_decoder_weight = reward_decoder_weight
         self.state_kl_weight = state_kl_weight
         self.task_batch_size = int(task_batch_size)
         self.context_batch_size = int(context_batch_size)
@@ -222,6 +229,8 @@ class DTSInfer(MetaRLAlgorithm, TD3):
             "use_task_inference": self.use_task_inference,
             "use_state_inference": self.use_state_inference,
         }
+        if self.reward_decoder_weight > 0:
+            self.policy_kwargs.setdefault("reward_decoder_arch", [64, 64])
         if self.action_noise is None and self.exploration_noise > 0:
             n_actions = int(np.prod(self.action_space.shape))
             self.action_noise = NormalActionNoise(np.zeros(n_actions), self.exploration_noise * np.ones(n_actions))
@@ -284,7 +293,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         per_task = batch_size // n_tasks
         sums = {
             key: th.zeros((), device=self.device)
-            for key in ("critic", "actor", "task_kl", "z_c_std", "vae_kl", "vae_recon")
+            for key in ("critic", "actor", "task_kl", "z_c_std", "reward_decoder", "vae_kl", "vae_recon")
         }
         n_actor_updates = 0
         for _ in range(gradient_steps):
@@ -311,6 +320,10 @@ class DTSInfer(MetaRLAlgorithm, TD3):
             # eq. (2): Encoder1 is trained by the critic loss (through z_c) plus the weighted KL to the prior;
             # eq. (4): the VAE loss touches only Encoder2 + Decoder (z_s is detached), so one backward serves all three
             loss = critic_loss + self.kl_weight * task_kl + vae_loss
+            if self.reward_decoder_weight > 0:
+                reward_loss = self.policy.task_encoder.reward_loss(th.cat([obs, actions, next_obs], -1), rewards, z_c)
+                loss = loss + self.reward_decoder_weight * reward_loss
+                sums["reward_decoder"] += reward_loss.detach()
             critic_side = self._critic_side_optimizers()
             for optimizer in critic_side:
                 optimizer.zero_grad()
@@ -369,6 +382,8 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         if self.uses_task_inference:
             self.logger.record("train/task_kl", values["task_kl"] / gradient_steps)
             self.logger.record("train/z_c_posterior_std", values["z_c_std"] / gradient_steps)
+        if self.reward_decoder_weight > 0:
+            self.logger.record("train/reward_decoder_loss", values["reward_decoder"] / gradient_steps)
         if self.policy.state_vae is not None:
             self.logger.record("train/vae_kl", values["vae_kl"] / gradient_steps)
             self.logger.record("train/vae_reconstruction", values["vae_recon"] / gradient_steps)

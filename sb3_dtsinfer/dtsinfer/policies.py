@@ -78,6 +78,7 @@ class DTSInferPolicy(TD3Policy):
     :param task_latent_dim: size of ``z_c``
     :param state_latent_dim: size of ``z_s``
     :param task_encoder_arch: hidden layers of Encoder1
+    :param reward_decoder_arch: hidden layers of Encoder1's auxiliary reward decoder (``None``: no decoder)
     :param state_vae_arch: hidden layers of Encoder2 (the decoder mirrors them)
     :param optimizer_class: optimizer of every network
     :param optimizer_kwargs: extra optimizer arguments (default for Adam: ``{"fused": True}``)
@@ -99,6 +100,7 @@ class DTSInferPolicy(TD3Policy):
         task_latent_dim: int = 5,
         state_latent_dim: int = 8,
         task_encoder_arch: list[int] | None = None,
+        reward_decoder_arch: list[int] | None = None,
         state_vae_arch: list[int] | None = None,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
@@ -116,6 +118,7 @@ class DTSInferPolicy(TD3Policy):
         self.task_latent_dim = int(task_latent_dim)
         self.state_latent_dim = int(state_latent_dim)
         self.task_encoder_arch = [128, 128] if task_encoder_arch is None else list(task_encoder_arch)
+        self.reward_decoder_arch = None if reward_decoder_arch is None else list(reward_decoder_arch)
         self.state_vae_arch = [32, 32] if state_vae_arch is None else list(state_vae_arch)
         self.obs_dim = int(observation_space.shape[0])
         self.action_dim = int(np.prod(action_space.shape))
@@ -181,9 +184,12 @@ class DTSInferPolicy(TD3Policy):
         self.task_encoder: TaskEncoder | None = None
         self.state_vae: StateVAE | None = None
         if self.use_task_inference:
-            self.task_encoder = TaskEncoder(self.context_dim, self.task_latent_dim, self.task_encoder_arch).to(
-                self.device
-            )
+            self.task_encoder = TaskEncoder(
+                self.context_dim,
+                self.task_latent_dim,
+                self.task_encoder_arch,
+                reward_decoder_arch=self.reward_decoder_arch,
+            ).to(self.device)
             self.task_encoder.optimizer = self.optimizer_class(
                 self.task_encoder.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
             )
@@ -204,6 +210,7 @@ class DTSInferPolicy(TD3Policy):
             task_latent_dim=self.task_latent_dim,
             state_latent_dim=self.state_latent_dim,
             task_encoder_arch=self.task_encoder_arch,
+            reward_decoder_arch=self.reward_decoder_arch,
             state_vae_arch=self.state_vae_arch,
             layer_norm=self.layer_norm,
         )

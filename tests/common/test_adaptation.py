@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+import pytest
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
@@ -42,6 +43,10 @@ def test_evaluate_adaptation_on_a_vec_env_and_noisy_env(tiny_kwargs) -> None:
 def test_task_readout_r2_separates_informative_from_random_latents() -> None:
     rng = np.random.default_rng(0)
     goals = rng.uniform(-1, 1, size=(30, 2))
-    informative = goals @ rng.normal(size=(2, 5)) + 0.01 * rng.normal(size=(30, 5))
-    assert task_readout_r2(informative, goals) > 0.99
+    linear = goals @ rng.normal(size=(2, 5)) + 0.01 * rng.normal(size=(30, 5))
+    curved = np.hstack([np.tanh(3 * goals), np.square(goals).sum(axis=1, keepdims=True)])
+    assert task_readout_r2(linear, goals) > 0.8
+    assert task_readout_r2(curved, goals) > 0.8
     assert task_readout_r2(rng.normal(size=(30, 5)), goals) < 0.3
+    with pytest.raises(ValueError, match="n_neighbors"):
+        task_readout_r2(linear[:3], goals[:3], n_neighbors=3)

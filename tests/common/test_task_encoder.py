@@ -49,6 +49,24 @@ def test_encoder_shapes_and_positive_variances() -> None:
         TaskEncoder(7, 0, [16])
 
 
+def test_reward_decoder_is_optional_and_learns_a_latent_dependent_reward() -> None:
+    with pytest.raises(ValueError, match="no reward decoder"):
+        TaskEncoder(7, 2, [16]).reward_loss(th.randn(5, 6), th.randn(5, 1), th.randn(5, 2))
+    th.manual_seed(0)
+    encoder = TaskEncoder(context_dim=7, latent_dim=2, net_arch=[16], reward_decoder_arch=[32, 32])
+    optimizer = th.optim.Adam(encoder.parameters(), lr=1e-2)
+    transitions, z_c = th.randn(256, 6), th.randn(256, 2)
+    rewards = (transitions[:, :2] * z_c).sum(dim=1, keepdim=True)  # the reward depends on the task latent
+    first = encoder.reward_loss(transitions, rewards, z_c).item()
+    for _ in range(300):
+        optimizer.zero_grad()
+        loss = encoder.reward_loss(transitions, rewards, z_c)
+        loss.backward()
+        optimizer.step()
+    assert loss.item() < 0.1 * first
+    assert encoder.reward_loss(transitions, rewards, z_c.flip(0)).item() > 3 * loss.item(), "the wrong z_c costs"
+
+
 def test_online_posterior_equals_batch_product() -> None:
     means, variances = th.randn(2, 6, 3), th.rand(2, 6, 3) + 0.2
     online = OnlinePosterior(n_envs=2, latent_dim=3)

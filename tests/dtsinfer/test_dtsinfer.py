@@ -87,6 +87,7 @@ def test_single_task_env_without_task_api(tiny_kwargs) -> None:
         ({"kl_weight": -0.1}, ValueError, "kl_weight"),
         ({"state_kl_weight": -1.0}, ValueError, "state_kl_weight"),
         ({"action_l2": -1.0}, ValueError, "action_l2"),
+        ({"reward_decoder_weight": -1.0}, ValueError, "reward_decoder_weight"),
         ({"reward_scale": 0.0}, ValueError, "reward_scale"),
         ({"policy_kwargs": {"task_latent_dim": 0}}, ValueError, "task_latent_dim"),
         ({"policy_kwargs": {"state_latent_dim": -2}}, ValueError, "state_latent_dim"),
@@ -166,6 +167,28 @@ def test_only_critic_gradients_reach_the_task_encoder(tiny_kwargs) -> None:
     assert any(not th.equal(a, b) for a, b in zip(before, encoder.parameters(), strict=True)), (
         "critic loss moves Encoder1"
     )
+
+
+def test_reward_decoder_trains_the_task_encoder_and_is_saved(tiny_kwargs, tmp_path: Path) -> None:
+    model = DTSInfer(POINT, **tiny_kwargs(reward_decoder_weight=1.0, learning_starts=10))
+    assert DTSInfer(POINT, **tiny_kwargs()).policy.task_encoder.reward_decoder is None, "off by default"
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(400, log_interval=1)
+    losses = [float(value) for value in _column(tmp_path / "progress.csv", "train/reward_decoder_loss")]
+    assert losses[-1] < losses[0], "the reward decoder learns"
+    decoder = model.policy.task_encoder.reward_decoder
+    model.save(tmp_path / "model.zip")
+    loaded = DTSInfer.load(tmp_path / "model.zip", device="cpu")
+    assert loaded.reward_decoder_weight == 1.0
+    for name, tensor in decoder.state_dict().items():
+        th.testing.assert_close(loaded.policy.task_encoder.reward_decoder.state_dict()[name], tensor, rtol=0, atol=0)
+
+
+def _column(csv_path: Path, key: str) -> list[str]:
+    """The non-empty values of column ``key`` of an SB3 ``progress.csv``."""
+    lines = csv_path.read_text().splitlines()
+    index = lines[0].split(",").index(key)
+    return [values[index] for values in (line.split(",") for line in lines[1:]) if values[index]]
 
 
 def test_learns_on_point_nav(tiny_kwargs) -> None:
