@@ -1,7 +1,7 @@
 """sb3-dtsinfer: DTS-Infer (meta-RL under task and state uncertainty) for Stable-Baselines3."""
 
 from sb3_dtsinfer import envs  # (registers the multi-task environments with gymnasium)
-from sb3_dtsinfer.common.adaptation import AdaptationResult, evaluate_adaptation
+from sb3_dtsinfer.common.adaptation import AdaptationResult, MetaEvalCallback, evaluate_adaptation
 from sb3_dtsinfer.common.meta import MetaParameters, MetaTaskCallback
 from sb3_dtsinfer.dtsinfer import DTSInfer, DTSInferPolicy
 from sb3_dtsinfer.version import __version__
@@ -10,6 +10,7 @@ __all__ = [
     "AdaptationResult",
     "DTSInfer",
     "DTSInferPolicy",
+    "MetaEvalCallback",
     "MetaParameters",
     "MetaTaskCallback",
     "__version__",

@@ -7,14 +7,15 @@ between episodes (``context_update="episode"``) or after every step (``"step"``)
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 import gymnasium as gym
 import numpy as np
-import torch as th
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_dtsinfer.common.task_inference import MetaRLAlgorithm
+from sb3_dtsinfer.common.task_inference import MetaRLAlgorithm, as_vec_env
 from sb3_dtsinfer.envs.base import Task
 
 
@@ -48,48 +49,6 @@ class AdaptationResult:
         return {"mean": self.mean.tolist(), "std": self.std.tolist()}
 
 
-def _as_vec_env(env: gym.Env | VecEnv) -> VecEnv:
-    return env if isinstance(env, VecEnv) else DummyVecEnv([lambda: env])
-
-
-def _run_episodes_on_tasks(
-    model: MetaRLAlgorithm,
-    env: VecEnv,
-    tasks: list[Task | None],
-    n_episodes: int,
-    deterministic: bool,
-    sample_latent: bool,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Adapt on ``tasks`` in parallel (one per sub-env, ``len(tasks) <= env.num_envs``); returns and final latents."""
-    n_envs = env.num_envs
-    for env_index, task in enumerate(tasks):
-        if task is not None:
-            env.env_method("set_task", task, indices=[env_index])
-    model.reset_task_inference(n_envs)
-    returns = np.zeros((n_envs, n_episodes))
-    for episode in range(n_episodes):
-        obs = env.reset()
-        model.start_episodes(np.arange(n_envs), sample_latent=sample_latent)
-        model.update_acting_latent()
-        running = np.ones(n_envs, dtype=bool)
-        while running.any():
-            actions, _ = model.predict(obs, deterministic=deterministic)
-            new_obs, rewards, dones, infos = env.step(actions)
-            returns[running, episode] += rewards[running]
-            if model.uses_task_inference:
-                next_obs = np.array(new_obs, copy=True)
-                for env_index in np.flatnonzero(dones):
-                    next_obs[env_index] = infos[env_index].get("terminal_observation", next_obs[env_index])
-                rows = model.context_rows(obs, model.policy.scale_action(actions), rewards, next_obs)
-                active = th.as_tensor(np.flatnonzero(running), device=model.device)
-                model.observe_context(rows[active], active)
-                model.update_acting_latent()
-            running &= ~dones
-            obs = new_obs
-    mean = model.posterior()[0].cpu().numpy() if model.uses_task_inference else np.zeros((n_envs, 0))
-    return returns[: len(tasks)], mean[: len(tasks)]
-
-
 def evaluate_adaptation(
     model: MetaRLAlgorithm,
     env: gym.Env | VecEnv,
@@ -113,7 +72,7 @@ def evaluate_adaptation(
     """
     if n_episodes < 1 or n_repeats < 1:
         raise ValueError(f"n_episodes and n_repeats must be >= 1, got {n_episodes} and {n_repeats}")
-    vec_env = _as_vec_env(env)
+    vec_env = as_vec_env(env)
     if tasks is None:
         tasks = vec_env.get_attr("test_tasks", indices=[0])[0]
     tasks = [dict(task) for task in tasks]
@@ -124,11 +83,10 @@ def evaluate_adaptation(
             repeat_returns, repeat_latents = [], []
             for start in range(0, len(tasks), n_envs):
                 group: list[Task | None] = list(tasks[start : start + n_envs])
-                returns, latent = _run_episodes_on_tasks(
-                    model, vec_env, group, n_episodes, deterministic, sample_latent
-                )
-                repeat_returns.append(returns)
-                repeat_latents.append(latent)
+                returns = model.run_adaptation_episodes(vec_env, group, n_episodes, deterministic, sample_latent)
+                latent = model.posterior()[0].cpu().numpy() if model.uses_task_inference else np.zeros((n_envs, 0))
+                repeat_returns.append(returns[: len(group)])
+                repeat_latents.append(latent[: len(group)])
             all_returns.append(np.concatenate(repeat_returns))
             latents.append(np.concatenate(repeat_latents))
     stacked = np.stack(all_returns)
@@ -158,3 +116,97 @@ def task_readout_r2(latents: np.ndarray, task_arrays: np.ndarray, n_neighbors: i
     residual = np.sum((task_arrays - predictions) ** 2)
     total = np.sum((task_arrays - task_arrays.mean(axis=0)) ** 2)
     return float(1.0 - residual / total)
+
+
+class MetaEvalCallback(BaseCallback):
+    """Meta-test evaluation during training, in the manner of SB3's ``EvalCallback``.
+
+    Every ``eval_freq`` calls it runs :func:`evaluate_adaptation` on ``n_tasks`` test tasks of ``eval_env``, logs
+    ``meta_eval/return_ep1`` .. ``return_ep<n_episodes>`` (and ``meta_eval/task_readout_r2``, how well the tasks can
+    be read back from the final posteriors), keeps the model with the best return of the last adaptation episode in
+    ``best_model_save_path/best_model.zip`` and writes ``log_path/evaluations.npz`` (``timesteps``, ``results``:
+    ``(n_evaluations, n_tasks, n_episodes)``, ``tasks``: the tasks' parameters). It can be named in a Zoo YAML
+    ``callback:`` entry with an env id as ``eval_env``.
+
+    :param eval_env: an env, a VecEnv or an env id with the task API (``test_tasks``)
+    :param eval_freq: evaluate every this many calls (env steps per sub-env); ``<= 0``: never
+    :param n_episodes: adaptation episodes per task
+    :param n_tasks: the first ``n_tasks`` test tasks (``None``: all)
+    :param deterministic: deterministic actions
+    :param sample_latent: posterior sampling while adapting (see :func:`evaluate_adaptation`)
+    :param best_model_save_path: folder of ``best_model.zip`` (``None``: not saved)
+    :param log_path: folder of ``evaluations.npz`` (``None``: not written)
+    :param verbose: 1: print each evaluation
+    """
+
+    def __init__(
+        self,
+        eval_env: gym.Env | VecEnv | str,
+        eval_freq: int = 10_000,
+        n_episodes: int = 3,
+        n_tasks: int | None = None,
+        deterministic: bool = True,
+        sample_latent: bool = True,
+        best_model_save_path: str | None = None,
+        log_path: str | None = None,
+        verbose: int = 1,
+    ) -> None:
+        super().__init__(verbose)
+        self.eval_env = as_vec_env(gym.make(eval_env) if isinstance(eval_env, str) else eval_env)
+        if n_episodes < 1:
+            raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
+        self.tasks = [dict(task) for task in self.eval_env.get_attr("test_tasks", indices=[0])[0][:n_tasks]]
+        if not self.tasks:
+            raise ValueError("MetaEvalCallback needs at least one test task")
+        self.eval_freq = eval_freq
+        self.n_episodes = n_episodes
+        self.deterministic = deterministic
+        self.sample_latent = sample_latent
+        self.best_model_save_path = best_model_save_path
+        self.log_path = log_path
+        self.best_final_return = -np.inf
+        self.evaluations_timesteps: list[int] = []
+        self.evaluations_results: list[np.ndarray] = []
+
+    def _init_callback(self) -> None:
+        for folder in (self.best_model_save_path, self.log_path):
+            if folder is not None:
+                os.makedirs(folder, exist_ok=True)
+
+    def _on_step(self) -> bool:
+        if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+            self.evaluate()
+        return True
+
+    def evaluate(self) -> AdaptationResult:
+        """Run one meta-test evaluation now, log it, save the best model and the evaluations."""
+        result = evaluate_adaptation(
+            self.model,
+            self.eval_env,
+            n_episodes=self.n_episodes,
+            tasks=self.tasks,
+            deterministic=self.deterministic,
+            sample_latent=self.sample_latent,
+        )
+        for episode, value in enumerate(result.mean, start=1):
+            self.logger.record(f"meta_eval/return_ep{episode}", float(value))
+        task_arrays = np.array([np.concatenate([np.ravel(v) for v in task.values()]) for task in self.tasks])
+        if result.latents.shape[-1] and len(self.tasks) > 3:
+            self.logger.record("meta_eval/task_readout_r2", task_readout_r2(result.latents[0], task_arrays))
+        self.evaluations_timesteps.append(self.num_timesteps)
+        self.evaluations_results.append(result.returns)
+        if self.log_path is not None:
+            np.savez(
+                os.path.join(self.log_path, "evaluations.npz"),
+                timesteps=np.array(self.evaluations_timesteps),
+                results=np.array(self.evaluations_results),
+                tasks=task_arrays,
+            )
+        final_return = float(result.mean[-1])
+        if self.verbose:
+            print(f"meta-eval at {self.num_timesteps} steps: return by episode {np.round(result.mean, 2).tolist()}")
+        if final_return > self.best_final_return:
+            self.best_final_return = final_return
+            if self.best_model_save_path is not None:
+                self.model.save(os.path.join(self.best_model_save_path, "best_model"))
+        return result

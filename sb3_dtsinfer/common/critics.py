@@ -74,7 +74,7 @@ class BatchedCritic(BaseModel):
             scale, shift = self.norm_scales[layer], self.norm_shifts[layer]
             if critic is not None:
                 scale, shift = scale[critic], shift[critic]
-            hidden = F.layer_norm(hidden, hidden.shape[-1:]) * scale + shift
+            hidden = th.addcmul(shift, F.layer_norm(hidden, hidden.shape[-1:]), scale)
         return self.activation(hidden)
 
     def _q_input(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:

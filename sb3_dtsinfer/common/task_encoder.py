@@ -152,6 +152,14 @@ class OnlinePosterior:
         self.weighted_mean_sum[index] += means * precisions
         self.n_transitions[index] += 1
 
+    def combined(self) -> OnlinePosterior:
+        """One posterior over the contexts of all environments (their factors multiplied together)."""
+        merged = OnlinePosterior(1, self.precision_sum.shape[1], self.precision_sum.device)
+        merged.precision_sum[0] = self.precision_sum.sum(dim=0)
+        merged.weighted_mean_sum[0] = self.weighted_mean_sum.sum(dim=0)
+        merged.n_transitions[0] = self.n_transitions.sum()
+        return merged
+
     def distribution(self) -> tuple[th.Tensor, th.Tensor]:
         """Posterior mean and variance of every environment, each ``(n_envs, latent_dim)``."""
         return gaussian_from_natural(self.precision_sum, self.weighted_mean_sum)

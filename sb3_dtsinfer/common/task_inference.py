@@ -18,11 +18,12 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
 from stable_baselines3.common.type_aliases import MaybeCallback
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from torch import nn
 
 from sb3_dtsinfer.common.meta import MetaParameters, MetaTaskCallback
@@ -30,6 +31,11 @@ from sb3_dtsinfer.common.task_encoder import OnlinePosterior
 from sb3_dtsinfer.envs.base import Task, canonical_task
 
 CONTEXT_UPDATES = ("episode", "step")
+
+
+def as_vec_env(env: gym.Env | VecEnv) -> VecEnv:
+    """``env`` itself if it is a VecEnv, else ``env`` in a one-env ``DummyVecEnv``."""
+    return env if isinstance(env, VecEnv) else DummyVecEnv([lambda: env])
 
 
 def train_tasks_of(env: VecEnv | None, require: bool) -> list[Task] | None:
@@ -206,6 +212,102 @@ class MetaRLAlgorithm:
     def observe_context(self, rows: th.Tensor, env_indices: th.Tensor | None = None) -> None:
         """Multiply the factors of context ``rows`` (one per selected environment) into their posteriors."""
         self.online_posterior.add(*self.policy.task_encoder(rows), env_indices)
+
+    # ----- adaptation (meta-test) ----------------------------------------------------------------------------------
+    def run_adaptation_episodes(
+        self,
+        env: VecEnv,
+        tasks: Sequence[Task | None],
+        n_episodes: int,
+        deterministic: bool,
+        sample_latent: bool,
+    ) -> np.ndarray:
+        """Run ``n_episodes`` episodes on every sub-env from the prior, feeding every transition to its posterior.
+
+        The posterior is updated after every step with ``context_update="step"``, else between episodes. Each episode
+        acts on ``mean + std * eps`` (``sample_latent``, one ``eps`` per episode, PEARL's posterior sampling) or on
+        the mean. The posteriors are left in the model (:meth:`posterior`).
+
+        :param env: the VecEnv to run
+        :param tasks: one task per sub-env (``len(tasks) <= env.num_envs``, missing or ``None``: keep its task)
+        :param n_episodes: episodes per sub-env
+        :param deterministic: deterministic actions
+        :param sample_latent: act on posterior samples instead of the posterior mean
+        :return: ``(env.num_envs, n_episodes)`` episode returns
+        """
+        n_envs = env.num_envs
+        for env_index, task in enumerate(tasks):
+            if task is not None:
+                env.env_method("set_task", task, indices=[env_index])
+        self.reset_task_inference(n_envs)
+        returns = np.zeros((n_envs, n_episodes))
+        for episode in range(n_episodes):
+            obs = env.reset()
+            self.start_episodes(np.arange(n_envs), sample_latent=sample_latent)
+            self.update_acting_latent()
+            running = np.ones(n_envs, dtype=bool)
+            while running.any():
+                actions, _ = self.predict(obs, deterministic=deterministic)  # type: ignore[attr-defined]
+                new_obs, rewards, dones, infos = env.step(actions)
+                returns[running, episode] += rewards[running]
+                if self.uses_task_inference:
+                    self._observe_adaptation_step(obs, actions, rewards, new_obs, dones, infos, running)
+                running &= ~dones
+                obs = new_obs
+        return returns
+
+    def _observe_adaptation_step(
+        self,
+        obs: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        new_obs: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+        running: np.ndarray,
+    ) -> None:
+        """Add the transitions of the still-running sub-envs to their posteriors and refresh the acting ``z_c``."""
+        next_obs = np.array(new_obs, copy=True)
+        for env_index in np.flatnonzero(dones):
+            next_obs[env_index] = infos[env_index].get("terminal_observation", next_obs[env_index])
+        rows = self.context_rows(obs, self.policy.scale_action(actions), rewards, next_obs)
+        active = th.as_tensor(np.flatnonzero(running), device=self.device)
+        self.observe_context(rows[active], active)
+        self.update_acting_latent()
+
+    def adapt(
+        self,
+        env: gym.Env | VecEnv,
+        n_episodes: int = 2,
+        task: Task | None = None,
+        deterministic: bool = False,
+        sample_latent: bool = True,
+    ) -> np.ndarray:
+        """Adapt to a task: run episodes on it from the prior, keep all their transitions as context.
+
+        Afterwards ``predict()`` acts on the mean of the posterior over every collected transition (of all sub-envs
+        of a VecEnv) until :meth:`reset_task` or the next ``learn()``. Works on a freshly loaded model.
+
+        :param env: a plain env or a VecEnv with the task API (wrappers such as the noise models are fine)
+        :param n_episodes: episodes to run, one after another, with the posterior carried over
+        :param task: the task to adapt to (default: the env's current task)
+        :param deterministic: deterministic actions while adapting
+        :param sample_latent: explore by posterior sampling (PEARL: ``z_c = mean + std * eps``, a fresh ``eps`` per
+            episode, the first episode on a prior sample); ``False``: act on the posterior mean. From the fixed start
+            state of PointNav the prior mean gives the same first trajectory for every task, which may leave the
+            task ambiguous
+        :return: ``(n_episodes,)`` episode returns (averaged over the sub-envs of a VecEnv)
+        """
+        if n_episodes < 1:
+            raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
+        vec_env = as_vec_env(env)
+        returns = self.run_adaptation_episodes(
+            vec_env, [task] * vec_env.num_envs, n_episodes, deterministic, sample_latent
+        )
+        if self.uses_task_inference:
+            self.online_posterior = self.online_posterior.combined()
+            self.policy.set_task_latent(self.online_posterior.distribution()[0])
+        return returns.mean(axis=0)
 
     # ----- outer loop ----------------------------------------------------------------------------------------------
     def restart_episodes(self) -> None:

@@ -64,6 +64,9 @@ class DTSInfer(MetaRLAlgorithm, TD3):
     :param use_state_inference: use Encoder2 + Decoder and ``z_s`` (Table II "w/o z_s" when ``False``)
     :param use_meta_prior: blend meta-parameters and start each task from them (Table II "w/o prior" when ``False``)
     :param kl_weight: weight of ``KL(q(z_c | c) || N(0, I))`` in the Encoder1 loss (eq. 2)
+    :param reward_decoder_weight: weight of an auxiliary loss that is not in the paper: a reward decoder
+        ``r ~ f(s, a, s', z_c)`` predicts the rewards of the RL batch from each task's ``z_c``, a dense signal into
+        Encoder1 besides the critic's. ``0`` (default): the paper's eq. (2) only. See ``docs/pointnav_investigation.md``
     :param state_kl_weight: weight of ``KL(q(z_s | s) || N(0, I))`` in the VAE loss (eq. 4)
     :param task_batch_size: tasks per gradient step (each with its own context and ``z_c``)
     :param context_batch_size: context transitions per task per gradient step

@@ -1,4 +1,4 @@
-"""evaluate_adaptation: shapes, tasks honoured, state left alone; task read-out from latents."""
+"""evaluate_adaptation and adapt: shapes, tasks honoured, state left alone or adapted; task read-out from latents."""
 
 from __future__ import annotations
 
@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import configure
 
-from sb3_dtsinfer import DTSInfer
+from sb3_dtsinfer import DTSInfer, MetaEvalCallback
 from sb3_dtsinfer.common.adaptation import evaluate_adaptation, task_readout_r2
 from sb3_dtsinfer.envs import GaussianObservationNoise
 
@@ -50,3 +51,53 @@ def test_task_readout_r2_separates_informative_from_random_latents() -> None:
     assert task_readout_r2(rng.normal(size=(30, 5)), goals) < 0.3
     with pytest.raises(ValueError, match="n_neighbors"):
         task_readout_r2(linear[:3], goals[:3], n_neighbors=3)
+
+
+def test_adapt_leaves_the_loaded_model_acting_on_the_posterior(tiny_kwargs, tmp_path) -> None:
+    DTSInfer(POINT, **tiny_kwargs()).learn(300).save(tmp_path / "model.zip")
+    model = DTSInfer.load(tmp_path / "model.zip", device="cpu")
+    env = gym.make(POINT)
+    task = env.unwrapped.test_tasks[0]
+    obs = np.zeros((1, 2), dtype=np.float32)
+    prior_action = model.predict(obs, deterministic=True)[0]
+    returns = model.adapt(env, n_episodes=2, task=task)
+    assert returns.shape == (2,) and env.unwrapped.task == task
+    assert int(model.online_posterior.n_transitions[0]) == 2 * 200, "every transition is context"
+    mean = model.posterior()[0]
+    th.testing.assert_close(model.policy.task_latent, mean)
+    assert not np.array_equal(model.predict(obs, deterministic=True)[0], prior_action)
+    model.reset_task()
+    th.testing.assert_close(model.policy.task_latent, th.zeros(1, 3))
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], prior_action)
+
+
+def test_adapt_on_a_vec_env_pools_every_sub_env_into_one_posterior(tiny_kwargs) -> None:
+    model = DTSInfer(POINT, **tiny_kwargs())
+    model.learn(250)
+    vec_env = make_vec_env(POINT, n_envs=2, seed=0)
+    task = vec_env.get_attr("test_tasks", indices=[0])[0][1]
+    returns = model.adapt(vec_env, n_episodes=1, task=task, deterministic=True, sample_latent=False)
+    assert returns.shape == (1,)
+    assert vec_env.get_attr("task") == [task, task]
+    assert model.online_posterior.n_transitions.tolist() == [2 * 200]
+    with pytest.raises(ValueError, match="n_episodes"):
+        model.adapt(vec_env, n_episodes=0)
+
+
+def test_meta_eval_callback_logs_saves_best_and_writes_evaluations(tiny_kwargs, tmp_path) -> None:
+    model = DTSInfer(POINT, **tiny_kwargs())
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    callback = MetaEvalCallback(
+        POINT, eval_freq=200, n_episodes=2, n_tasks=4, best_model_save_path=str(tmp_path), log_path=str(tmp_path)
+    )
+    model.learn(400, callback=callback, log_interval=1)
+    evaluations = np.load(tmp_path / "evaluations.npz")
+    np.testing.assert_array_equal(evaluations["timesteps"], [200, 400])
+    assert evaluations["results"].shape == (2, 4, 2) and evaluations["tasks"].shape == (4, 2)
+    assert callback.best_final_return == max(evaluations["results"][:, :, -1].mean(axis=1))
+    DTSInfer.load(tmp_path / "best_model.zip", device="cpu").predict(np.zeros(2, dtype=np.float32))
+    header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
+    for key in ("meta_eval/return_ep1", "meta_eval/return_ep2", "meta_eval/task_readout_r2"):
+        assert key in header
+    with pytest.raises(ValueError, match="n_episodes"):
+        MetaEvalCallback(POINT, n_episodes=0)
