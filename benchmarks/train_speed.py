@@ -5,9 +5,9 @@ Usage: ``python benchmarks/train_speed.py [--env MultiTaskCheetahVel-v0] [--step
 
 Both use actor/critic nets 400-300, batch 256 and one gradient step per env step; DTSInfer additionally runs its task
 encoder, state VAE and meta-blending with its defaults, including layer norm in actor and critics (SB3's TD3 has
-none; ``--no-layer-norm`` removes it, so that the decision networks are exactly TD3's). Each round trains each algorithm for ``--steps`` steps after
-``--warmup`` random-action steps (timed separately, excluded); the median steps/s over rounds is reported, with
-the ratio DTSInfer / TD3. Results go to ``benchmarks/train_speed.json``.
+none; ``--no-layer-norm`` removes it, so that the decision networks are exactly TD3's). Each round trains each
+algorithm for ``--steps`` steps after ``--warmup`` random-action steps (timed separately, excluded); the median
+steps/s over rounds is reported, with the ratio DTSInfer / TD3. Results go to ``benchmarks/train_speed.json``.
 """
 
 from __future__ import annotations
