@@ -1,20 +1,35 @@
-"""Short tour of the multi-task environments: ``python -m sb3_dtsinfer.demo``.
+"""End-to-end demo on the embedded default, 2-D navigation: ``python -m sb3_dtsinfer.demo [--steps 12000]``.
 
-For each family it prints the observation and action sizes and the return of one episode of a random policy on
-two held-out tasks, with and without the oracle observation: same observations, different rewards, because the
-task is hidden.
+1. A tour of the four multi-task environments (a random policy on two held-out tasks each: same observations,
+   different rewards, because the task is hidden).
+2. Trains DTSInfer on ``MultiTaskPointNav-v0`` with a progress bar (a few minutes on 2 CPU cores).
+3. Adapts it to held-out goals (PEARL's protocol: each goal from the prior, 3 episodes, the posterior carried over)
+   and prints the return by adaptation episode next to a task-blind reference, the return of staying at the start.
+4. Writes the model, the adaptation and trajectory plots and a JSON of the results to ``--out`` and says where.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch as th
 from rich.console import Console
 from rich.table import Table
 
+from sb3_dtsinfer.common.adaptation import evaluate_adaptation, task_readout_r2
+from sb3_dtsinfer.dtsinfer import DTSInfer
 from sb3_dtsinfer.envs import ENV_IDS
+from sb3_dtsinfer.plots import navigation_paths, plot_adaptation, plot_trajectories
+
+DEMO_ENV = "MultiTaskPointNav-v0"
+#: The demo's settings: DTSInfer's defaults with PointNav-sized nets and a random-action warm-up that covers many
+#: training tasks (without it the policy's own data hides the goal's direction; docs/pointnav_investigation.md).
+DEMO_KWARGS: dict[str, Any] = {"policy_kwargs": {"net_arch": [128, 128]}, "learning_starts": 4000}
 
 
 def episode_return(env: gym.Env, task: dict, seed: int) -> float:
@@ -29,10 +44,8 @@ def episode_return(env: gym.Env, task: dict, seed: int) -> float:
     return total
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seed", type=int, default=0, help="reset and action seed")
-    args = parser.parse_args(argv)
+def environment_tour(seed: int) -> Table:
+    """A table of the four families: sizes and the return of a random policy on two held-out tasks each."""
     table = Table(title="Multi-task environments (random policy, one 200-step episode per task)")
     for column in ("env id", "obs dim", "oracle obs dim", "action dim", "test task", "return"):
         table.add_column(column)
@@ -45,9 +58,64 @@ def main(argv: list[str] | None = None) -> None:
                 str(oracle.observation_space.shape[0]),
                 str(env.action_space.shape[0]),
                 ", ".join(f"{k}={np.round(v, 2).tolist()}" for k, v in task.items()),
-                f"{episode_return(env, task, args.seed):.1f}",
+                f"{episode_return(env, task, seed):.1f}",
             )
-    Console(width=120).print(table)
+    return table
+
+
+def staying_return(goal: tuple[float, float], n_steps: int = 200) -> float:
+    """PointNav return of never moving from the origin: ``-n_steps * |goal|^2`` (a task-blind reference)."""
+    return -n_steps * float(np.square(goal).sum())
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=12_000, help="training steps")
+    parser.add_argument("--n-tasks", type=int, default=10, help="held-out goals to adapt to")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("demo_output"), help="folder of the files it writes")
+    parser.add_argument("--no-tour", action="store_true", help="skip the environment tour")
+    args = parser.parse_args(argv)
+    console = Console(width=120)
+    if not args.no_tour:
+        console.print(environment_tour(args.seed))
+    th.set_num_threads(min(2, th.get_num_threads()))
+    kwargs = {**DEMO_KWARGS, "learning_starts": min(DEMO_KWARGS["learning_starts"], args.steps // 3)}
+    console.print(f"Training DTSInfer on {DEMO_ENV} for {args.steps} steps ({kwargs})")
+    model = DTSInfer(DEMO_ENV, seed=args.seed, **kwargs)
+    model.learn(args.steps, progress_bar=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    model.save(args.out / "dtsinfer_pointnav")
+
+    env = gym.make(DEMO_ENV)
+    env.reset(seed=args.seed)
+    tasks = env.unwrapped.test_tasks[: args.n_tasks]
+    result = evaluate_adaptation(model, env, n_episodes=3, tasks=tasks)
+    blind = float(np.mean([staying_return(task["goal"]) for task in tasks]))
+    goals = np.array([task["goal"] for task in tasks])
+    readout = task_readout_r2(result.latents[0], goals) if len(tasks) > 3 else float("nan")
+    table = Table(title=f"Adaptation to {len(tasks)} held-out goals (mean return, std over goals)")
+    for column in ("", "episode 1", "episode 2", "episode 3"):
+        table.add_column(column, justify="right")
+    table.add_row("DTSInfer", *(f"{m:.1f} +- {s:.1f}" for m, s in zip(result.mean, result.std, strict=True)))
+    table.add_row("staying at the start (task-blind)", *3 * [f"{blind:.1f}"])
+    console.print(table)
+    console.print(f"goal read-out from z_c (nearest-neighbour R^2, 1 = perfect): {readout:.2f}")
+
+    adaptation_png = plot_adaptation({"DTSInfer": result}, args.out / "adaptation.png", {"staying at the start": blind})
+    paths = navigation_paths(model, env, tasks[:6], adapt_episodes=2)
+    trajectories_png = plot_trajectories(paths, [task["goal"] for task in tasks[:6]], args.out / "trajectories.png")
+    summary = {
+        "steps": args.steps,
+        "kwargs": kwargs,
+        "adaptation": result.summary(),
+        "staying_at_start": blind,
+        "goal_readout_r2": readout,
+    }
+    (args.out / "demo_results.json").write_text(json.dumps(summary, indent=1))
+    console.print(f"Wrote {args.out / 'dtsinfer_pointnav.zip'}, {adaptation_png}, {trajectories_png}")
+    console.print(f"and {args.out / 'demo_results.json'}")
+    return summary
 
 
 if __name__ == "__main__":

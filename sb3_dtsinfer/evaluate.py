@@ -1,0 +1,147 @@
+"""Meta-test evaluation of a saved model from the command line, clean or under the paper's sensor noise.
+
+``python -m sb3_dtsinfer.evaluate --model PATH --env ID [--n-episodes 3] [--noise none|gaussian|stride|dropout|all]
+[--std 0.1] [--p 0.2] [--seed 0] [--out results.json]``
+
+For each noise setting it runs :func:`~sb3_dtsinfer.evaluate_adaptation` on the env's test tasks (each task from the
+prior, ``--n-episodes`` episodes with the posterior carried over) and prints the mean return (and its standard
+deviation over tasks) per adaptation episode in one table. ``--noise all`` runs clean, per-step Gaussian, random
+stride and dropout side by side (the paper's noise experiment). ``--out`` writes JSON and a CSV beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+from rich.console import Console
+from rich.table import Table
+from stable_baselines3.common.utils import set_random_seed
+
+from sb3_dtsinfer.common.adaptation import AdaptationResult, evaluate_adaptation
+from sb3_dtsinfer.dtsinfer import DTSInfer
+from sb3_dtsinfer.envs import GaussianObservationNoise, ObservationDropout, RandomStrideObservationNoise
+
+#: Algorithms whose zips the command line loads, by ``--algo`` name.
+ALGORITHMS: dict[str, Any] = {"dtsinfer": DTSInfer}
+#: The noise settings of ``--noise`` (``all`` runs every one of them).
+NOISE_MODELS = ("none", "gaussian", "stride", "dropout")
+
+
+def noise_wrapper(noise: str, std: float, p: float) -> Callable[[gym.Env], gym.Env]:
+    """The function that wraps an env in the noise model ``noise`` (identity for ``"none"``)."""
+    wrappers: dict[str, Callable[[gym.Env], gym.Env]] = {
+        "none": lambda env: env,
+        "gaussian": lambda env: GaussianObservationNoise(env, std),
+        "stride": lambda env: RandomStrideObservationNoise(env, std),
+        "dropout": lambda env: ObservationDropout(env, p),
+    }
+    if noise not in wrappers:
+        raise ValueError(f"noise must be one of {NOISE_MODELS} or 'all', got {noise!r}")
+    return wrappers[noise]
+
+
+def evaluate_under_noise(
+    model: Any,
+    env_id: str,
+    noises: list[str],
+    n_episodes: int = 3,
+    std: float = 0.1,
+    p: float = 0.2,
+    seed: int = 0,
+    n_tasks: int | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+) -> dict[str, AdaptationResult]:
+    """:func:`evaluate_adaptation` of ``model`` on the test tasks of ``env_id`` under each noise setting.
+
+    :param model: a loaded meta-RL model
+    :param env_id: a registered multi-task env id
+    :param noises: noise settings (names of :data:`NOISE_MODELS`)
+    :param n_episodes: adaptation episodes per task
+    :param std: noise std of ``gaussian`` and ``stride``
+    :param p: dropout probability of ``dropout``
+    :param seed: seed of the env resets and of the noise
+    :param n_tasks: evaluate the first ``n_tasks`` test tasks (``None``: all)
+    :param env_kwargs: extra ``gym.make`` keyword arguments
+    :return: one :class:`AdaptationResult` per noise setting
+    """
+    results = {}
+    for noise in noises:
+        env = noise_wrapper(noise, std, p)(gym.make(env_id, **(env_kwargs or {})))
+        env.reset(seed=seed)
+        tasks = env.unwrapped.test_tasks[:n_tasks]
+        results[noise] = evaluate_adaptation(model, env, n_episodes=n_episodes, tasks=tasks)
+    return results
+
+
+def results_table(results: dict[str, AdaptationResult], title: str) -> Table:
+    """A rich table: one row per noise setting, one column per adaptation episode (mean +- std over tasks)."""
+    n_episodes = next(iter(results.values())).returns.shape[1]
+    table = Table(title=title)
+    table.add_column("noise")
+    table.add_column("tasks", justify="right")
+    for episode in range(1, n_episodes + 1):
+        table.add_column(f"episode {episode}", justify="right")
+    for noise, result in results.items():
+        cells = [f"{mean:.2f} +- {std:.2f}" for mean, std in zip(result.mean, result.std, strict=True)]
+        table.add_row(noise, str(len(result.tasks)), *cells)
+    return table
+
+
+def write_results(results: dict[str, AdaptationResult], out: Path, metadata: dict[str, Any]) -> Path:
+    """Write ``out`` (JSON: metadata, per-noise summaries and per-task returns) and a CSV beside it; returns the CSV."""
+    report = {
+        **metadata,
+        "results": {
+            noise: {**result.summary(), "returns": result.returns.tolist(), "tasks": result.tasks}
+            for noise, result in results.items()
+        },
+    }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=1))
+    csv_path = out.with_suffix(".csv")
+    with csv_path.open("w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(["noise", "episode", "mean_return", "std_return", "n_tasks"])
+        for noise, result in results.items():
+            for episode, (mean, std) in enumerate(zip(result.mean, result.std, strict=True), start=1):
+                writer.writerow([noise, episode, f"{mean:.6g}", f"{std:.6g}", len(result.tasks)])
+    return csv_path
+
+
+def main(argv: list[str] | None = None) -> dict[str, AdaptationResult]:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", required=True, type=Path, help="a saved model zip")
+    parser.add_argument("--env", required=True, help="a multi-task env id, e.g. MultiTaskPointNav-v0")
+    parser.add_argument("--algo", default="dtsinfer", choices=sorted(ALGORITHMS))
+    parser.add_argument("--n-episodes", type=int, default=3, help="adaptation episodes per task")
+    parser.add_argument("--n-tasks", type=int, default=None, help="the first N test tasks (default: all)")
+    parser.add_argument("--noise", default="none", choices=[*NOISE_MODELS, "all"])
+    parser.add_argument("--std", type=float, default=0.1, help="noise std (gaussian, stride)")
+    parser.add_argument("--p", type=float, default=0.2, help="dropout probability")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", default="auto")
+    parser.add_argument("--out", type=Path, default=None, help="write JSON here and a CSV beside it")
+    args = parser.parse_args(argv)
+    if not args.model.exists() and not args.model.with_suffix(".zip").exists():
+        parser.error(f"no model at {args.model}")
+    set_random_seed(args.seed)  # the posterior-sampling noise and the noise models: reproducible runs
+    model = ALGORITHMS[args.algo].load(args.model, device=args.device)
+    noises = list(NOISE_MODELS) if args.noise == "all" else [args.noise]
+    results = evaluate_under_noise(model, args.env, noises, args.n_episodes, args.std, args.p, args.seed, args.n_tasks)
+    title = f"{args.model.name} on {args.env}: mean return by adaptation episode (std over tasks)"
+    Console(width=140).print(results_table(results, title))
+    if args.out is not None:
+        metadata = {key: str(value) if isinstance(value, Path) else value for key, value in vars(args).items()}
+        csv_path = write_results(results, args.out, metadata)
+        print(f"wrote {args.out} and {csv_path}")
+    return results
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,84 @@
+"""Write the figures of :mod:`sb3_dtsinfer.plots` from the command line.
+
+``python -m sb3_dtsinfer.plot adaptation --results A.json [B.json ...] [--labels a b] [--noise none] --out fig.png``
+    return by adaptation episode from the JSON files of ``python -m sb3_dtsinfer.evaluate --out``;
+``python -m sb3_dtsinfer.plot learning --run LABEL=SRC[,SRC...] [--run ...] [--smooth 5] --out fig.png``
+    learning curves (SRC: a folder of monitor logs or an ``evaluations.npz``; several SRCs are seeds);
+``python -m sb3_dtsinfer.plot trajectories --model PATH --env MultiTaskPointNav-v0 [--n-tasks 6]
+[--adapt-episodes 2] --out fig.png``
+    navigation paths toward held-out goals after adapting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from sb3_dtsinfer.evaluate import ALGORITHMS
+from sb3_dtsinfer.plots import navigation_paths, plot_adaptation, plot_learning_curves, plot_trajectories
+
+
+def adaptation_returns(results_file: Path, noise: str) -> np.ndarray:
+    """The ``(n_tasks, n_episodes)`` returns of one noise setting in an evaluate JSON file."""
+    results = json.loads(results_file.read_text())["results"]
+    if noise not in results:
+        raise ValueError(f"{results_file} has no results for noise {noise!r} (it has {sorted(results)})")
+    return np.array(results[noise]["returns"])
+
+
+def parse_run(text: str) -> tuple[str, list[str]]:
+    """``LABEL=SRC[,SRC...]`` -> ``(label, sources)``."""
+    label, separator, sources = text.partition("=")
+    if not separator or not label or not sources:
+        raise argparse.ArgumentTypeError(f"expected LABEL=SRC[,SRC...], got {text!r}")
+    return label, sources.split(",")
+
+
+def main(argv: list[str] | None = None) -> Path:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    commands = parser.add_subparsers(dest="figure", required=True)
+    adaptation = commands.add_parser("adaptation", help="return by adaptation episode")
+    adaptation.add_argument("--results", nargs="+", type=Path, required=True, help="evaluate JSON files")
+    adaptation.add_argument("--labels", nargs="+", default=None, help="one label per file (default: file stems)")
+    adaptation.add_argument("--noise", default="none", help="which noise setting of the files to draw")
+    adaptation.add_argument("--oracle", type=float, default=None, help="a reference return to draw dashed")
+    learning = commands.add_parser("learning", help="learning curves with a band over seeds")
+    learning.add_argument("--run", type=parse_run, action="append", required=True, help="LABEL=SRC[,SRC...]")
+    learning.add_argument("--smooth", type=int, default=1, help="moving-average window")
+    trajectories = commands.add_parser("trajectories", help="2-D navigation paths after adapting")
+    trajectories.add_argument("--model", type=Path, required=True)
+    trajectories.add_argument("--env", default="MultiTaskPointNav-v0")
+    trajectories.add_argument("--algo", default="dtsinfer", choices=sorted(ALGORITHMS))
+    trajectories.add_argument("--n-tasks", type=int, default=6)
+    trajectories.add_argument("--adapt-episodes", type=int, default=2)
+    trajectories.add_argument("--seed", type=int, default=0)
+    for command in (adaptation, learning, trajectories):
+        command.add_argument("--out", type=Path, required=True, help="the PNG to write")
+    args = parser.parse_args(argv)
+    if args.figure == "adaptation":
+        labels = args.labels or [path.stem for path in args.results]
+        if len(labels) != len(args.results):
+            parser.error(f"{len(labels)} labels for {len(args.results)} result files")
+        pairs = zip(labels, args.results, strict=True)
+        returns = {label: adaptation_returns(path, args.noise) for label, path in pairs}
+        references = None if args.oracle is None else {"oracle": args.oracle}
+        written = plot_adaptation(returns, args.out, references)
+    elif args.figure == "learning":
+        written = plot_learning_curves(dict(args.run), args.out, smooth=args.smooth)
+    else:
+        model = ALGORITHMS[args.algo].load(args.model, device="cpu")
+        env = gym.make(args.env)
+        env.reset(seed=args.seed)
+        tasks = env.unwrapped.test_tasks[: args.n_tasks]
+        paths = navigation_paths(model, env, tasks, args.adapt_episodes)
+        written = plot_trajectories(paths, [task["goal"] for task in tasks], args.out)
+    print(f"wrote {written}")
+    return written
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,40 @@
+"""The evaluation command line: noise settings side by side, JSON and CSV output, clear errors."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from sb3_dtsinfer import DTSInfer
+from sb3_dtsinfer.evaluate import main, noise_wrapper
+
+POINT = "MultiTaskPointNav-v0"
+
+
+def test_all_noise_settings_side_by_side(tiny_kwargs, tmp_path, capsys) -> None:
+    DTSInfer(POINT, **tiny_kwargs()).learn(300).save(tmp_path / "model.zip")
+    out = tmp_path / "results" / "eval.json"
+    argv = ["--model", str(tmp_path / "model.zip"), "--env", POINT, "--n-episodes", "2", "--n-tasks", "3"]
+    results = main([*argv, "--noise", "all", "--p", "0.5", "--out", str(out)])
+    assert list(results) == ["none", "gaussian", "stride", "dropout"]
+    assert all(result.returns.shape == (3, 2) for result in results.values())
+    assert not np.allclose(results["none"].returns, results["dropout"].returns), "the noise reaches the agent"
+    printed = capsys.readouterr().out
+    assert "episode 2" in printed and "dropout" in printed
+    report = json.loads(out.read_text())
+    assert report["env"] == POINT and set(report["results"]) == set(results)
+    np.testing.assert_allclose(report["results"]["none"]["mean"], results["none"].mean)
+    rows = list(csv.DictReader(out.with_suffix(".csv").open()))
+    assert len(rows) == 4 * 2 and {row["noise"] for row in rows} == set(results)
+    again = main([*argv, "--noise", "none"])
+    np.testing.assert_array_equal(again["none"].returns, results["none"].returns), "seeded: reproducible"
+
+
+def test_errors(tmp_path) -> None:
+    with pytest.raises(SystemExit):
+        main(["--model", str(tmp_path / "missing.zip"), "--env", POINT])
+    with pytest.raises(ValueError, match="noise must be one of"):
+        noise_wrapper("salt", 0.1, 0.2)

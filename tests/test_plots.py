@@ -1,0 +1,84 @@
+"""Figures: adaptation curves, learning curves with seed bands, navigation paths; and their command line."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from matplotlib.image import imread
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_dtsinfer import DTSInfer
+from sb3_dtsinfer.plot import main, parse_run
+from sb3_dtsinfer.plots import (
+    learning_curve,
+    navigation_paths,
+    plot_adaptation,
+    plot_learning_curves,
+    plot_trajectories,
+)
+
+POINT = "MultiTaskPointNav-v0"
+
+
+def _is_png(path) -> bool:
+    return imread(path).ndim == 3
+
+
+def test_adaptation_plot(tmp_path) -> None:
+    returns = {"a": np.array([[-100.0, -50.0, -10.0], [-90.0, -40.0, -5.0]]), "b": np.full((2, 3), -120.0)}
+    assert _is_png(plot_adaptation(returns, tmp_path / "adaptation.png", {"oracle": -6.0, "blind": -133.0}))
+    with pytest.raises(ValueError, match="at least one"):
+        plot_adaptation({}, tmp_path / "empty.png")
+
+
+def test_learning_curves_from_monitor_logs_and_evaluations(tiny_kwargs, tmp_path) -> None:
+    monitor_dir = tmp_path / "monitor"
+    env = make_vec_env(POINT, n_envs=1, seed=0, monitor_dir=str(monitor_dir))
+    DTSInfer("MlpPolicy", env, **tiny_kwargs()).learn(600)
+    steps, returns = learning_curve(monitor_dir)
+    np.testing.assert_array_equal(steps, [200, 400, 600])
+    assert returns.shape == (3,)
+    seeds = []
+    for seed in range(2):
+        path = tmp_path / f"evaluations_{seed}.npz"
+        results = np.random.default_rng(seed).normal(size=(4, 5, 3))  # MetaEvalCallback: evals x tasks x episodes
+        np.savez(path, timesteps=np.array([1, 2, 3, 4]) * 1000, results=results, tasks=np.zeros((5, 2)))
+        seeds.append(path)
+    steps, returns = learning_curve(seeds[0])
+    np.testing.assert_allclose(returns, np.load(seeds[0])["results"][:, :, -1].mean(axis=1))
+    written = plot_learning_curves({"dtsinfer": seeds, "td3": [monitor_dir]}, tmp_path / "learning.png", smooth=2)
+    assert _is_png(written)
+    with pytest.raises(ValueError, match="neither"):
+        learning_curve(tmp_path / "missing.csv")
+
+
+def test_navigation_paths_and_plot(tiny_kwargs, tmp_path) -> None:
+    model = DTSInfer(POINT, **tiny_kwargs()).learn(300)
+    env = gym.make(POINT)
+    tasks = env.unwrapped.test_tasks[:2]
+    paths = navigation_paths(model, env, tasks, adapt_episodes=1)
+    assert [path.shape for path in paths] == [(201, 2), (201, 2)]
+    np.testing.assert_array_equal(paths[0][0], [0.0, 0.0])
+    assert np.abs(np.diff(paths[0], axis=0)).max() <= 0.1 + 1e-6, "PointNav moves at most 0.1 per axis"
+    assert _is_png(plot_trajectories(paths, [task["goal"] for task in tasks], tmp_path / "paths.png"))
+    with pytest.raises(ValueError, match="paths but"):
+        plot_trajectories(paths, [tasks[0]["goal"]], tmp_path / "bad.png")
+
+
+def test_command_line(tiny_kwargs, tmp_path) -> None:
+    results = tmp_path / "eval.json"
+    results.write_text(json.dumps({"results": {"none": {"returns": [[-3.0, -2.0], [-4.0, -1.0]]}}}))
+    assert _is_png(main(["adaptation", "--results", str(results), "--oracle", "-1", "--out", str(tmp_path / "a.png")]))
+    with pytest.raises(ValueError, match="no results for noise"):
+        main(["adaptation", "--results", str(results), "--noise", "dropout", "--out", str(tmp_path / "b.png")])
+    np.savez(tmp_path / "e.npz", timesteps=np.array([1, 2]), results=np.zeros((2, 3)))
+    assert _is_png(main(["learning", "--run", f"x={tmp_path / 'e.npz'}", "--out", str(tmp_path / "c.png")]))
+    DTSInfer(POINT, **tiny_kwargs()).learn(200).save(tmp_path / "model.zip")
+    argv = ["trajectories", "--model", str(tmp_path / "model.zip"), "--n-tasks", "2", "--adapt-episodes", "1"]
+    assert _is_png(main([*argv, "--out", str(tmp_path / "d.png")]))
+    assert parse_run("a=x,y") == ("a", ["x", "y"])
+    with pytest.raises(Exception, match="LABEL=SRC"):
+        parse_run("no-label")
