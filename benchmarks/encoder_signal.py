@@ -75,18 +75,17 @@ def direction_alignment(model: DTSInfer, latents: th.Tensor, goals: th.Tensor) -
     return float(th.stack(critic_cosines).mean()), float(th.stack(actor_cosines).mean())
 
 
-def random_action_readout(model: DTSInfer, seed: int = 0) -> float:
-    """Read-out R^2 of the goals from posteriors over ``context_batch_size`` transitions per task, drawn from
-    one 200-step episode of uniformly random actions (as the random data the offline test trains on).
+def random_action_posteriors(model: DTSInfer, tasks: list[dict], seed: int = 0) -> th.Tensor:
+    """Posterior means over ``context_batch_size`` transitions per task, drawn from one 200-step episode of
+    uniformly random actions on it (as the random data the offline test trains on): ``(n_tasks, z_c_dim)``.
 
     Separates "the encoder cannot read the goal" from "the policy's own contexts do not show it".
     """
     env = gym.make("MultiTaskPointNav-v0").unwrapped
     rng = np.random.default_rng(seed)
-    task_ids = model.replay_buffer.tasks_with_data()
     rows = []
-    for task_id in task_ids:
-        env.reset(options={"task": model.train_tasks[task_id]})
+    for task in tasks:
+        env.reset(options={"task": task})
         obs, episode = env.position, []
         for _ in range(EPISODE_LENGTH):
             action = rng.uniform(-1, 1, size=2)
@@ -95,11 +94,8 @@ def random_action_readout(model: DTSInfer, seed: int = 0) -> float:
             obs = next_obs
         rows.extend(episode[i] for i in rng.choice(EPISODE_LENGTH, model.context_batch_size, replace=False))
     context = th.as_tensor(np.array(rows), dtype=th.float32, device=model.device)
-    context = context.reshape(len(task_ids), model.context_batch_size, -1)
     with th.no_grad():
-        means, _ = model.policy.task_encoder.posterior(context)
-    goals = np.array([model.train_tasks[i]["goal"] for i in task_ids])
-    return task_readout_r2(means.cpu().numpy(), goals)
+        return model.policy.task_encoder.posterior(context.reshape(len(tasks), model.context_batch_size, -1))[0]
 
 
 def measure(model: DTSInfer) -> dict[str, float]:
@@ -110,7 +106,8 @@ def measure(model: DTSInfer) -> dict[str, float]:
         goals = th.tensor([model.train_tasks[i]["goal"] for i in task_ids], dtype=th.float32)
         row["goal_r2"] = task_readout_r2(means.cpu().numpy(), goals.numpy())
         row["posterior_std"] = float(stds.mean())
-        row["random_action_goal_r2"] = random_action_readout(model)
+        random_means = random_action_posteriors(model, [model.train_tasks[i] for i in task_ids])
+        row["random_action_goal_r2"] = task_readout_r2(random_means.cpu().numpy(), goals.numpy())
         row["critic_cos"], row["actor_cos"] = direction_alignment(model, means, goals)
         row["critic_cos_prior_z"], _ = direction_alignment(model, th.zeros_like(means), goals)
     print(json.dumps({key: round(value, 4) if isinstance(value, float) else value for key, value in row.items()}))

@@ -7,9 +7,13 @@ Usage::
     python benchmarks/pointnav_curves.py --variant no_meta_prior
     python benchmarks/pointnav_curves.py --variant td3          # all three ablation flags off (plain TD3)
     python benchmarks/pointnav_curves.py --variant oracle       # plain TD3 on oracle=True observations (upper bound)
+    python benchmarks/pointnav_curves.py --variant warmup       # learning_starts=10000 (see VARIANTS)
+    python benchmarks/pointnav_curves.py --variant warmup_pearl_rd
 
 Every ``--eval-every`` steps it runs :func:`~sb3_dtsinfer.common.adaptation.evaluate_adaptation` (3 episodes from the
-prior on the first ``--eval-tasks`` held-out goals) and the leave-one-out R^2 of reading the goal back from ``z_c``.
+prior on the first ``--eval-tasks`` held-out goals) and the read-out R^2 of the goal from ``z_c``
+(:func:`~sb3_dtsinfer.common.adaptation.task_readout_r2`; files written before it became a nearest-neighbour
+read-out hold the linear one).
 Writes ``benchmarks/results/pointnav_<variant>_seed<seed>.json``; ``--plot`` draws every JSON found there into
 ``benchmarks/results/pointnav_curves.png``.
 """
@@ -40,6 +44,16 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "no_meta_prior": {"use_meta_prior": False},
     "td3": {"use_task_inference": False, "use_state_inference": False, "use_meta_prior": False},
     "oracle": {"use_task_inference": False, "use_state_inference": False, "use_meta_prior": False},
+    # a random-action warm-up over many training tasks (PEARL collects initial data on every task)
+    "warmup": {"learning_starts": 10_000},
+    # the warm-up with PEARL's protocol and information bottleneck, one episode per task visit, the reward decoder
+    "warmup_pearl_rd": {
+        "learning_starts": 10_000,
+        "context_update": "episode",
+        "kl_weight": 0.1,
+        "episodes_per_task": 1,
+        "reward_decoder_weight": 1.0,
+    },
 }
 
 

@@ -6,6 +6,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+import yaml
+from rl_zoo3.utils import get_callback_list
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 
@@ -101,3 +103,17 @@ def test_meta_eval_callback_logs_saves_best_and_writes_evaluations(tiny_kwargs, 
         assert key in header
     with pytest.raises(ValueError, match="n_episodes"):
         MetaEvalCallback(POINT, n_episodes=0)
+
+
+def test_meta_eval_callback_from_a_zoo_yaml_entry() -> None:
+    yaml_text = """
+callback:
+  - sb3_dtsinfer.MetaEvalCallback:
+      eval_env: MultiTaskPointNav-v0
+      eval_freq: 1000
+      n_episodes: 2
+      n_tasks: 5
+"""
+    callbacks = get_callback_list(yaml.safe_load(yaml_text))
+    assert len(callbacks) == 1 and isinstance(callbacks[0], MetaEvalCallback)
+    assert len(callbacks[0].tasks) == 5 and callbacks[0].n_episodes == 2

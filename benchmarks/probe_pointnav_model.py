@@ -1,0 +1,96 @@
+"""Meta-test probes of saved PointNav models: does the agent infer the goal, and does it act on it?
+
+Usage: ``python benchmarks/probe_pointnav_model.py MODEL.zip [MODEL.zip ...] [--out probes.json]``
+
+For each model, on the env's 20 test goals:
+
+- ``adaptation_sampled`` / ``adaptation_mean``: :func:`~sb3_dtsinfer.evaluate_adaptation` returns by episode (3
+  episodes from the prior), acting on posterior samples (PEARL) or on the posterior mean;
+- ``goal_r2``: :func:`~sb3_dtsinfer.common.adaptation.task_readout_r2` of the final posterior means (mean acting);
+- ``critic_cos`` / ``actor_cos`` / ``critic_cos_prior_z``: the direction probe of ``encoder_signal.py`` with those
+  posteriors (cosine between the direction to the goal and the critic's best action / the actor's action);
+- ``random_context_return`` / ``random_context_goal_r2``: acting deterministically for one episode on the posterior
+  mean over 32 transitions of a random-action episode of the goal (an agent that uses ``z_c`` gets near the
+  oracle's -6 here), and the read-out of those posteriors.
+
+Train the models with any settings (for instance
+``DTSInfer("MultiTaskPointNav-v0", learning_starts=10000, ...).learn(50000).save(...)``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from encoder_signal import direction_alignment, random_action_posteriors
+
+import sb3_dtsinfer  # noqa: F401  (registers the envs)
+from sb3_dtsinfer import DTSInfer, evaluate_adaptation
+from sb3_dtsinfer.common.adaptation import task_readout_r2
+
+ENV_ID = "MultiTaskPointNav-v0"
+
+
+def episode_return_on_latent(model: DTSInfer, env: gym.Env, task: dict, latent: th.Tensor) -> float:
+    """Return of one deterministic episode on ``task`` acting on the fixed latent ``latent``."""
+    model.policy.set_task_latent(latent[None])
+    obs, _ = env.reset(options={"task": task})
+    total, done = 0.0, False
+    while not done:
+        action, _ = model.predict(obs, deterministic=True)
+        obs, reward, terminated, truncated, _ = env.step(action)
+        total += float(reward)
+        done = terminated or truncated
+    model.reset_task()
+    return total
+
+
+def probe(model: DTSInfer, seed: int = 0) -> dict[str, object]:
+    """Every probe of the module docstring for one model."""
+    env = gym.make(ENV_ID)
+    env.reset(seed=seed)
+    tasks = env.unwrapped.test_tasks
+    goals = th.tensor([task["goal"] for task in tasks], dtype=th.float32)
+    th.manual_seed(seed)
+    sampled = evaluate_adaptation(model, env, n_episodes=3, tasks=tasks, sample_latent=True)
+    mean = evaluate_adaptation(model, env, n_episodes=3, tasks=tasks, sample_latent=False)
+    latents = th.as_tensor(mean.latents[0], dtype=th.float32)
+    critic_cos, actor_cos = direction_alignment(model, latents, goals)
+    critic_cos_prior, _ = direction_alignment(model, th.zeros_like(latents), goals)
+    random_latents = random_action_posteriors(model, tasks, seed)
+    random_returns = [
+        episode_return_on_latent(model, env, task, latent) for task, latent in zip(tasks, random_latents, strict=True)
+    ]
+    return {
+        "adaptation_sampled": np.round(sampled.mean, 2).tolist(),
+        "adaptation_mean": np.round(mean.mean, 2).tolist(),
+        "goal_r2": round(task_readout_r2(mean.latents[0], goals.numpy()), 3),
+        "critic_cos": round(critic_cos, 3),
+        "actor_cos": round(actor_cos, 3),
+        "critic_cos_prior_z": round(critic_cos_prior, 3),
+        "random_context_return": round(float(np.mean(random_returns)), 2),
+        "random_context_goal_r2": round(task_readout_r2(random_latents.cpu().numpy(), goals.numpy()), 3),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("models", nargs="+", type=Path)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=None, help="write the probes as JSON")
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    probes = {}
+    for path in args.models:
+        probes[str(path)] = probe(DTSInfer.load(path, device="cpu"), args.seed)
+        print(json.dumps({"model": str(path), **probes[str(path)]}), flush=True)
+    if args.out is not None:
+        args.out.write_text(json.dumps(probes, indent=1))
+
+
+if __name__ == "__main__":
+    main()
