@@ -3,19 +3,20 @@
 Usage::
 
     python benchmarks/pointnav_curves.py --variant default --steps 20000 --seed 0
-    python benchmarks/pointnav_curves.py --variant episode      # context_update="episode"
+    python benchmarks/pointnav_curves.py --variant step         # context_update="step"
     python benchmarks/pointnav_curves.py --variant no_meta_prior
     python benchmarks/pointnav_curves.py --variant td3          # all three ablation flags off (plain TD3)
     python benchmarks/pointnav_curves.py --variant oracle       # plain TD3 on oracle=True observations (upper bound)
-    python benchmarks/pointnav_curves.py --variant warmup       # learning_starts=10000 (see VARIANTS)
-    python benchmarks/pointnav_curves.py --variant warmup_pearl_rd
+    python benchmarks/pointnav_curves.py --variant short_warmup # learning_starts=1000 instead of 10000
+    python benchmarks/pointnav_curves.py --variant episodes_per_task_1   # and reward_decoder (see VARIANTS)
 
 Every ``--eval-every`` steps it runs :func:`~sb3_dtsinfer.common.adaptation.evaluate_adaptation` (3 episodes from the
 prior on the first ``--eval-tasks`` held-out goals) and the read-out R^2 of the goal from ``z_c``
 (:func:`~sb3_dtsinfer.common.adaptation.task_readout_r2`; files written before it became a nearest-neighbour
-read-out hold the linear one).
-Writes ``benchmarks/results/pointnav_<variant>_seed<seed>.json``; ``--plot`` draws every JSON found there into
-``benchmarks/results/pointnav_curves.png``.
+read-out hold the linear one). Writes ``benchmarks/results/pointnav_<variant>_seed<seed>.json`` with the resolved
+settings; ``--plot`` draws every JSON found there into ``benchmarks/results/pointnav_curves.png``.
+``results/earlier_defaults/`` holds the runs made before layer norm went off by default and ``context_update``,
+``kl_weight`` became "episode" and 0.1 (they used "step" and 0.01).
 """
 
 from __future__ import annotations
@@ -39,22 +40,34 @@ RESULTS = Path(__file__).with_name("results")
 ENV_ID = "MultiTaskPointNav-v0"
 VARIANTS: dict[str, dict[str, Any]] = {
     "default": {},
-    "episode": {"context_update": "episode"},
     "step": {"context_update": "step"},
     "no_meta_prior": {"use_meta_prior": False},
+    "episodes_per_task_1": {"episodes_per_task": 1},
+    "short_warmup": {"learning_starts": 1000},
+    "reward_decoder": {"reward_decoder_weight": 1.0},
     "td3": {"use_task_inference": False, "use_state_inference": False, "use_meta_prior": False},
-    "oracle": {"use_task_inference": False, "use_state_inference": False, "use_meta_prior": False},
-    # a random-action warm-up over many training tasks (PEARL collects initial data on every task)
-    "warmup": {"learning_starts": 10_000},
-    # the warm-up with PEARL's protocol and information bottleneck, one episode per task visit, the reward decoder
-    "warmup_pearl_rd": {
-        "learning_starts": 10_000,
-        "context_update": "episode",
-        "kl_weight": 0.1,
-        "episodes_per_task": 1,
-        "reward_decoder_weight": 1.0,
+    # plain TD3 on oracle=True observations (the upper bound), with a short warm-up for its 10k-step budget
+    "oracle": {
+        "use_task_inference": False,
+        "use_state_inference": False,
+        "use_meta_prior": False,
+        "learning_starts": 1000,
     },
 }
+
+
+#: DTSInfer attributes recorded in every result file (the defaults have changed over time).
+SETTINGS = (
+    "learning_starts",
+    "context_update",
+    "kl_weight",
+    "episodes_per_task",
+    "reward_decoder_weight",
+    "use_task_inference",
+    "use_state_inference",
+    "use_meta_prior",
+    "action_l2",
+)
 
 
 class CurveRecorder(BaseCallback):
@@ -82,30 +95,42 @@ class CurveRecorder(BaseCallback):
         return {"step": self.num_timesteps, "adaptation_mean": result.mean.tolist(), "readout_r2": r2}
 
 
-def run(variant: str, steps: int, seed: int, eval_every: int, n_eval_tasks: int, net_arch: list[int]) -> Path:
+def run(
+    variant: str,
+    steps: int,
+    seed: int,
+    eval_every: int,
+    n_eval_tasks: int,
+    net_arch: list[int],
+    layer_norm: bool = False,
+) -> Path:
     th.set_num_threads(1)
     oracle = variant == "oracle"
     env = make_vec_env(ENV_ID, env_kwargs={"oracle": oracle}, seed=seed)
     eval_env = gym.make(ENV_ID, oracle=oracle)
-    model = DTSInfer("MlpPolicy", env, seed=seed, policy_kwargs={"net_arch": net_arch}, **VARIANTS[variant])
+    policy_kwargs = {"net_arch": net_arch, "layer_norm": layer_norm}
+    model = DTSInfer("MlpPolicy", env, seed=seed, policy_kwargs=policy_kwargs, **VARIANTS[variant])
     recorder = CurveRecorder(eval_env, eval_every, eval_env.unwrapped.test_tasks[:n_eval_tasks])
     start = time.perf_counter()
     model.learn(steps, callback=recorder)
+    name = f"{variant}_layer_norm" if layer_norm else variant
     report = {
-        "variant": variant,
+        "variant": name,
         "kwargs": VARIANTS[variant],
         "seed": seed,
         "steps": steps,
         "net_arch": net_arch,
+        "layer_norm": layer_norm,
+        "settings": {name: getattr(model, name) for name in SETTINGS},
         "wall_s": round(time.perf_counter() - start, 1),
         "episodes": recorder.episodes,
         "evaluations": recorder.evaluations,
     }
     RESULTS.mkdir(exist_ok=True)
-    out = RESULTS / f"pointnav_{variant}_seed{seed}.json"
+    out = RESULTS / f"pointnav_{name}_seed{seed}.json"
     out.write_text(json.dumps(report, indent=1))
     last = recorder.evaluations[-1]
-    print(f"{variant} seed {seed}: adaptation {np.round(last['adaptation_mean'], 1)} R2 {last['readout_r2']}")
+    print(f"{name} seed {seed}: adaptation {np.round(last['adaptation_mean'], 1)} R2 {last['readout_r2']}")
     return out
 
 
@@ -144,12 +169,21 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=4000)
     parser.add_argument("--eval-tasks", type=int, default=10)
     parser.add_argument("--net-arch", type=int, nargs="+", default=[128, 128])
+    parser.add_argument("--layer-norm", action="store_true", help="actor and critics with layer norm")
     parser.add_argument("--plot", action="store_true", help="only draw the curves of the saved results")
     args = parser.parse_args()
     if args.plot:
         plot()
     else:
-        run(args.variant, args.steps, args.seed, args.eval_every, args.eval_tasks, args.net_arch)
+        run(
+            args.variant,
+            args.steps,
+            args.seed,
+            args.eval_every,
+            args.eval_tasks,
+            args.net_arch,
+            args.layer_norm,
+        )
 
 
 if __name__ == "__main__":

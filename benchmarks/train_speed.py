@@ -1,11 +1,11 @@
 """Env-steps/s of DTSInfer and of plain SB3 TD3 with the same nets, alternating in one run.
 
 Usage: ``python benchmarks/train_speed.py [--env MultiTaskCheetahVel-v0] [--steps 2000] [--rounds 3] [--device cpu]
-[--no-layer-norm] [--out FILE]``
+[--layer-norm] [--out FILE]``
 
 Both use actor/critic nets 400-300, batch 256 and one gradient step per env step; DTSInfer additionally runs its task
-encoder, state VAE and meta-blending with its defaults, including layer norm in actor and critics (SB3's TD3 has
-none; ``--no-layer-norm`` removes it, so that the decision networks are exactly TD3's). Each round trains each
+encoder, state VAE and meta-blending with its defaults (the decision networks are then exactly TD3's;
+``--layer-norm`` adds layer norm to DTSInfer's actor and critics). Each round trains each
 algorithm for ``--steps`` steps after ``--warmup`` random-action steps (timed separately, excluded); the median
 steps/s over rounds is reported, with the ratio DTSInfer / TD3. Results go to ``benchmarks/train_speed.json``.
 """
@@ -29,7 +29,7 @@ from sb3_dtsinfer import DTSInfer
 NET_ARCH = [400, 300]
 
 
-def make(algo: str, env_id: str, warmup: int, device: str, seed: int, layer_norm: bool = True) -> Any:
+def make(algo: str, env_id: str, warmup: int, device: str, seed: int, layer_norm: bool = False) -> Any:
     common = {"batch_size": 256, "learning_starts": warmup, "train_freq": 1, "gradient_steps": 1, "seed": seed}
     common |= {"device": device, "policy_kwargs": {"net_arch": NET_ARCH}}
     if algo == "td3":
@@ -43,7 +43,7 @@ def make(algo: str, env_id: str, warmup: int, device: str, seed: int, layer_norm
 
 
 def steps_per_second(
-    algo: str, env_id: str, steps: int, warmup: int, device: str, seed: int, layer_norm: bool = True
+    algo: str, env_id: str, steps: int, warmup: int, device: str, seed: int, layer_norm: bool = False
 ) -> float:
     """Train a fresh model through the warm-up, then time ``steps`` training steps."""
     model = make(algo, env_id, warmup, device, seed, layer_norm)
@@ -65,9 +65,7 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
-    parser.add_argument(
-        "--no-layer-norm", action="store_true", help="DTSInfer without its layer norm (the nets of SB3's TD3 exactly)"
-    )
+    parser.add_argument("--layer-norm", action="store_true", help="DTSInfer with layer norm in actor and critics")
     parser.add_argument("--out", type=Path, default=Path(__file__).with_name("train_speed.json"))
     args = parser.parse_args()
     if args.threads:
@@ -75,9 +73,7 @@ def main() -> None:
     rates: dict[str, list[float]] = {"td3": [], "dtsinfer": []}
     for round_index in range(args.rounds):
         for algo in rates:
-            rate = steps_per_second(
-                algo, args.env, args.steps, args.warmup, args.device, round_index, not args.no_layer_norm
-            )
+            rate = steps_per_second(algo, args.env, args.steps, args.warmup, args.device, round_index, args.layer_norm)
             rates[algo].append(rate)
             print(f"round {round_index}: {algo:<9} {rates[algo][-1]:8.1f} steps/s", flush=True)
     medians = {algo: float(np.median(values)) for algo, values in rates.items()}
@@ -89,7 +85,7 @@ def main() -> None:
         "torch_threads": th.get_num_threads(),
         "machine": platform.platform(),
         "steps": args.steps,
-        "dtsinfer_layer_norm": not args.no_layer_norm,
+        "dtsinfer_layer_norm": args.layer_norm,
         "rates": rates,
         "median_steps_per_s": medians,
         "ratio_dtsinfer_over_td3": round(ratio, 3),

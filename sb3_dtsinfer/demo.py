@@ -1,4 +1,4 @@
-"""End-to-end demo on the embedded default, 2-D navigation: ``python -m sb3_dtsinfer.demo [--steps 12000]``.
+"""End-to-end demo on the embedded default, 2-D navigation: ``python -m sb3_dtsinfer.demo [--steps 20000]``.
 
 1. A tour of the four multi-task environments (a random policy on two held-out tasks each: same observations,
    different rewards, because the task is hidden).
@@ -27,9 +27,10 @@ from sb3_dtsinfer.envs import ENV_IDS
 from sb3_dtsinfer.plots import navigation_paths, plot_adaptation, plot_trajectories
 
 DEMO_ENV = "MultiTaskPointNav-v0"
-#: The demo's settings: DTSInfer's defaults with PointNav-sized nets and a random-action warm-up that covers many
-#: training tasks (without it the policy's own data hides the goal's direction; docs/pointnav_investigation.md).
-DEMO_KWARGS: dict[str, Any] = {"policy_kwargs": {"net_arch": [128, 128]}, "learning_starts": 4000}
+#: The demo's settings: DTSInfer's defaults with PointNav-sized nets and a random-action warm-up (the default 10000
+#: steps, shrunk to 40 % of shorter budgets) that covers many training tasks: without it the policy's own data hides
+#: the goal's direction (docs/pointnav_investigation.md).
+DEMO_KWARGS: dict[str, Any] = {"policy_kwargs": {"net_arch": [128, 128]}, "learning_starts": 10_000}
 
 
 def episode_return(env: gym.Env, task: dict, seed: int) -> float:
@@ -70,7 +71,7 @@ def staying_return(goal: tuple[float, float], n_steps: int = 200) -> float:
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=12_000, help="training steps")
+    parser.add_argument("--steps", type=int, default=20_000, help="training steps")
     parser.add_argument("--n-tasks", type=int, default=10, help="held-out goals to adapt to")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("demo_output"), help="folder of the files it writes")
@@ -80,7 +81,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if not args.no_tour:
         console.print(environment_tour(args.seed))
     th.set_num_threads(min(2, th.get_num_threads()))
-    kwargs = {**DEMO_KWARGS, "learning_starts": min(DEMO_KWARGS["learning_starts"], args.steps // 3)}
+    kwargs = {**DEMO_KWARGS, "learning_starts": min(DEMO_KWARGS["learning_starts"], int(0.4 * args.steps))}
     console.print(f"Training DTSInfer on {DEMO_ENV} for {args.steps} steps ({kwargs})")
     model = DTSInfer(DEMO_ENV, seed=args.seed, **kwargs)
     model.learn(args.steps, progress_bar=True)

@@ -17,7 +17,7 @@ def test_demo_writes_model_plots_and_results(tmp_path, capsys) -> None:
         assert (tmp_path / name).stat().st_size > 0
     assert len(summary["adaptation"]["mean"]) == 3
     assert json.loads((tmp_path / "demo_results.json").read_text())["staying_at_start"] == summary["staying_at_start"]
-    assert summary["kwargs"]["learning_starts"] == 100, "the warm-up shrinks with a tiny budget"
+    assert summary["kwargs"]["learning_starts"] == 120, "the warm-up shrinks with a tiny budget"
     DTSInfer.load(tmp_path / "dtsinfer_pointnav.zip", device="cpu")
     printed = capsys.readouterr().out
     assert "episode 3" in printed and "task-blind" in printed and str(tmp_path) in printed.replace("\n", "")

@@ -40,7 +40,9 @@ class DTSInfer(MetaRLAlgorithm, TD3):
     :param env: the training env (an env with the task API, see :mod:`sb3_dtsinfer.envs`), an env id, or ``None``
     :param learning_rate: learning rate of every network (constant or schedule)
     :param buffer_size: total RL replay capacity, split evenly over the training tasks
-    :param learning_starts: steps of uniformly random actions before training starts
+    :param learning_starts: steps of uniformly random actions before training starts. A long warm-up over many
+        training tasks (PEARL collects initial data on every task) is what lets Encoder1 see what tells the tasks
+        apart: the policy's own early data hides it (``docs/pointnav_investigation.md``); 10000 as the Zoo's TD3
     :param batch_size: RL transitions per gradient step, split evenly over ``task_batch_size`` tasks
     :param tau: Polyak rate of the target networks
     :param gamma: discount factor
@@ -63,7 +65,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
     :param use_task_inference: use Encoder1 and ``z_c`` (Table II "w/o z_c" when ``False``)
     :param use_state_inference: use Encoder2 + Decoder and ``z_s`` (Table II "w/o z_s" when ``False``)
     :param use_meta_prior: blend meta-parameters and start each task from them (Table II "w/o prior" when ``False``)
-    :param kl_weight: weight of ``KL(q(z_c | c) || N(0, I))`` in the Encoder1 loss (eq. 2)
+    :param kl_weight: weight of ``KL(q(z_c | c) || N(0, I))`` in the Encoder1 loss (eq. 2); 0.1 as PEARL
     :param reward_decoder_weight: weight of an auxiliary loss that is not in the paper: a reward decoder
         ``r ~ f(s, a, s', z_c)`` predicts the rewards of the RL batch from each task's ``z_c``, a dense signal into
         Encoder1 besides the critic's. ``0`` (default): the paper's eq. (2) only. See ``docs/pointnav_investigation.md``
@@ -71,8 +73,11 @@ class DTSInfer(MetaRLAlgorithm, TD3):
     :param task_batch_size: tasks per gradient step (each with its own context and ``z_c``)
     :param context_batch_size: context transitions per task per gradient step
     :param context_capacity: transitions kept per task in the context buffer ``B_C``
-    :param context_update: ``"step"``: re-infer ``z_c`` after every transition; ``"episode"``: between episodes
-    :param episodes_per_task: episodes of one task's inner training before moving to another task
+    :param context_update: ``"episode"`` (default, PEARL): re-infer ``z_c`` between episodes; ``"step"``: after every
+        transition (the paper's ``z_ct``). On PointNav "episode" adapted better (``docs/pointnav_investigation.md``)
+    :param episodes_per_task: episodes of one task's inner training before moving to another task. With 2 (default)
+        and ``context_update="episode"`` each visit acts once on a prior sample and once on the posterior of the
+        first episode, PEARL's protocol
     :param meta_tau: blending rate ``tau`` of eqs. (5)-(8)
     :param meta_tasks_per_blend: ``n`` of eqs. (5)-(8), how many of the latest tasks enter each blend
     :param stats_window_size: window of the rollout statistics
@@ -94,7 +99,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         env: GymEnv | str | None = None,
         learning_rate: float | Schedule = 1e-3,
         buffer_size: int = 1_000_000,
-        learning_starts: int = 1000,
+        learning_starts: int = 10_000,
         batch_size: int = 256,
         tau: float = 0.005,
         gamma: float = 0.99,
@@ -114,13 +119,13 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         use_task_inference: bool = True,
         use_state_inference: bool = True,
         use_meta_prior: bool = True,
-        kl_weight: float = 0.01,
+        kl_weight: float = 0.1,
         reward_decoder_weight: float = 0.0,
         state_kl_weight: float = 1.0,
         task_batch_size: int = 8,
         context_batch_size: int = 32,
         context_capacity: int = 400,
-        context_update: str = "step",
+        context_update: str = "episode",
         episodes_per_task: int = 2,
         meta_tau: float = 0.5,
         meta_tasks_per_blend: int = 1,

@@ -83,9 +83,9 @@ class DTSInferPolicy(TD3Policy):
     :param optimizer_class: optimizer of every network
     :param optimizer_kwargs: extra optimizer arguments (default for Adam: ``{"fused": True}``)
     :param n_critics: number of critics (2: TD3's twin critics)
-    :param layer_norm: layer normalisation in the hidden layers of actor and critics. It bounds what the networks can
-        extrapolate to: on PointNav (unbounded positions and quadratic rewards) plain TD3 MLPs often lock into running
-        away at full speed (tanh saturated); see ``docs/pointnav_investigation.md``
+    :param layer_norm: layer normalisation in the hidden layers of actor and critics (off by default: it costs
+        about 30 % of the training speed on 400-300 nets, and DTSInfer's ``action_l2`` penalty, not layer norm, is
+        what keeps PointNav's actor from running away; see ``docs/pointnav_investigation.md``)
     """
 
     def __init__(
@@ -105,7 +105,7 @@ class DTSInferPolicy(TD3Policy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         n_critics: int = 2,
-        layer_norm: bool = True,
+        layer_norm: bool = False,
     ) -> None:
         if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
             raise ValueError(f"DTSInferPolicy needs a 1-D Box observation space, got {observation_space}")

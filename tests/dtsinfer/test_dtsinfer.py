@@ -170,12 +170,26 @@ def test_only_critic_gradients_reach_the_task_encoder(tiny_kwargs) -> None:
 
 
 def test_reward_decoder_trains_the_task_encoder_and_is_saved(tiny_kwargs, tmp_path: Path) -> None:
-    model = DTSInfer(POINT, **tiny_kwargs(reward_decoder_weight=1.0, learning_starts=10))
     assert DTSInfer(POINT, **tiny_kwargs()).policy.task_encoder.reward_decoder is None, "off by default"
+    model = DTSInfer(POINT, **tiny_kwargs(reward_decoder_weight=1.0, learning_starts=400))
     model.set_logger(configure(str(tmp_path), ["csv"]))
-    model.learn(400, log_interval=1)
-    losses = [float(value) for value in _column(tmp_path / "progress.csv", "train/reward_decoder_loss")]
-    assert losses[-1] < losses[0], "the reward decoder learns"
+    model.learn(400)  # random actions only: fills the buffers
+    task_ids = model.replay_buffer.tasks_with_data()
+
+    def decoder_loss() -> float:
+        with th.no_grad():
+            context = model.replay_buffer.context.gather(task_ids, np.tile(np.arange(8), (len(task_ids), 1)))
+            rows = th.as_tensor(np.concatenate([context[0], context[1], context[4][..., None], context[2]], -1))
+            z_c = model.policy.task_encoder.posterior(rows)[0].repeat_interleave(8, dim=0)
+            transitions = model.replay_buffer.transitions.gather(task_ids, np.tile(np.arange(8), (len(task_ids), 1)))
+            inputs = th.as_tensor(np.concatenate([transitions[0], transitions[1], transitions[2]], -1)).flatten(0, 1)
+            rewards = th.as_tensor(transitions[4]).reshape(-1, 1)
+            return model.policy.task_encoder.reward_loss(inputs, rewards, z_c).item()
+
+    before = decoder_loss()
+    model.train(300, model.batch_size)
+    assert decoder_loss() < 0.5 * before, "the reward decoder (and Encoder1) learn the rewards"
+    assert "train/reward_decoder_loss" in model.logger.name_to_value
     decoder = model.policy.task_encoder.reward_decoder
     model.save(tmp_path / "model.zip")
     loaded = DTSInfer.load(tmp_path / "model.zip", device="cpu")
@@ -184,21 +198,34 @@ def test_reward_decoder_trains_the_task_encoder_and_is_saved(tiny_kwargs, tmp_pa
         th.testing.assert_close(loaded.policy.task_encoder.reward_decoder.state_dict()[name], tensor, rtol=0, atol=0)
 
 
-def _column(csv_path: Path, key: str) -> list[str]:
-    """The non-empty values of column ``key`` of an SB3 ``progress.csv``."""
-    lines = csv_path.read_text().splitlines()
-    index = lines[0].split(",").index(key)
-    return [values[index] for values in (line.split(",") for line in lines[1:]) if values[index]]
-
-
-def test_learns_on_point_nav(tiny_kwargs) -> None:
-    """A short run: the meta-test return on held-out goals beats that of the untrained policy."""
-    model = DTSInfer(POINT, **tiny_kwargs(learning_starts=400, batch_size=64))
-    tasks = gym.make(POINT).unwrapped.test_tasks[:8]
-    before = evaluate_adaptation(model, gym.make(POINT), n_episodes=1, tasks=tasks).returns.mean()
+def test_learns_on_point_nav_when_the_goal_is_observed(tiny_kwargs) -> None:
+    """A short run of DTSInfer's training machinery (state inference, meta prior) on the oracle observation."""
+    env = gym.make(POINT, oracle=True)
+    policy_kwargs = {**tiny_kwargs()["policy_kwargs"], "net_arch": [64, 64]}
+    model = DTSInfer(
+        "MlpPolicy",
+        env,
+        **tiny_kwargs(learning_starts=400, batch_size=64, use_task_inference=False, policy_kwargs=policy_kwargs),
+    )
+    tasks = env.unwrapped.test_tasks[:8]
+    before = evaluate_adaptation(model, gym.make(POINT, oracle=True), n_episodes=1, tasks=tasks).returns.mean()
     model.learn(3000)
-    after = evaluate_adaptation(model, gym.make(POINT), n_episodes=1, tasks=tasks).returns.mean()
-    assert after > before
+    training = [episode["r"] for episode in model.ep_info_buffer]
+    assert np.mean(training[-5:]) > np.mean(training[:2]), "training returns improve over the random warm-up"
+    after = evaluate_adaptation(model, gym.make(POINT, oracle=True), n_episodes=1, tasks=tasks).returns.mean()
+    assert after > max(before, -100.0)
+
+
+@pytest.mark.slow
+def test_adapts_on_point_nav_with_the_defaults() -> None:
+    """30k steps with the defaults (nets 128-128): after the first episode the return beats staying at the start."""
+    model = DTSInfer(POINT, seed=0, policy_kwargs={"net_arch": [128, 128]})
+    model.learn(30_000)
+    env = gym.make(POINT)
+    tasks = env.unwrapped.test_tasks
+    result = evaluate_adaptation(model, env, n_episodes=3, tasks=tasks)
+    task_blind = np.mean([-200 * np.square(task["goal"]).sum() for task in tasks])
+    assert result.mean[2] > result.mean[0] and result.mean[2] > task_blind + 20
 
 
 @pytest.mark.parametrize("vec_env_cls", [DummyVecEnv, SubprocVecEnv])
