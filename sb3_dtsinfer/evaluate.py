@@ -24,11 +24,9 @@ from rich.table import Table
 from stable_baselines3.common.utils import set_random_seed
 
 from sb3_dtsinfer.common.adaptation import AdaptationResult, evaluate_adaptation
-from sb3_dtsinfer.dtsinfer import DTSInfer
 from sb3_dtsinfer.envs import GaussianObservationNoise, ObservationDropout, RandomStrideObservationNoise
+from sb3_dtsinfer.registry import ALGORITHMS
 
-#: Algorithms whose zips the command line loads, by ``--algo`` name.
-ALGORITHMS: dict[str, Any] = {"dtsinfer": DTSInfer}
 #: The noise settings of ``--noise`` (``all`` runs every one of them).
 NOISE_MODELS = ("none", "gaussian", "stride", "dropout")
 

@@ -18,8 +18,8 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from sb3_dtsinfer.evaluate import ALGORITHMS
 from sb3_dtsinfer.plots import navigation_paths, plot_adaptation, plot_learning_curves, plot_trajectories
+from sb3_dtsinfer.registry import ALGORITHMS
 
 
 def adaptation_returns(results_file: Path, noise: str) -> np.ndarray:

@@ -1,0 +1,32 @@
+"""``python -m sb3_dtsinfer.train``: the RL Zoo's ``train`` with this package's algorithms registered.
+
+Every Zoo flag works as in ``python -m rl_zoo3.train`` (``--env``, ``-conf``, ``-n``, ``-f``, ``--seed``,
+``--eval-freq``, ``-params``, ``-i``, ``--save-replay-buffer``, ``-optimize``, ...). Without ``-conf`` the packaged
+``sb3_dtsinfer/zoo_configs/<algo>.yml`` is used, e.g.
+``python -m sb3_dtsinfer.train --algo dtsinfer --env MultiTaskPointNav-v0 -n 30000 -f logs``.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+
+from rl_zoo3.train import train as zoo_train
+
+from sb3_dtsinfer.zoo import register_with_zoo, with_default_config
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Run the Zoo's ``train`` on ``argv`` (default: the command line)."""
+    register_with_zoo()
+    arguments = with_default_config(sys.argv[1:] if argv is None else argv)
+    saved_argv = sys.argv
+    sys.argv = [saved_argv[0], *arguments]
+    try:
+        zoo_train()
+    finally:
+        sys.argv = saved_argv
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,39 @@
+"""RL Zoo integration: DTSInfer registered for ``--algo``, the packaged YAML, tiny training runs for every env."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import rl_zoo3.utils
+import yaml
+
+from sb3_dtsinfer import DTSInfer
+from sb3_dtsinfer.envs import ENV_IDS
+from sb3_dtsinfer.train import main
+from sb3_dtsinfer.zoo import default_config, register_with_zoo, with_default_config
+
+
+def test_registration_and_default_config() -> None:
+    register_with_zoo()
+    assert rl_zoo3.utils.ALGOS["dtsinfer"] is DTSInfer
+    config = default_config("dtsinfer")
+    assert set(yaml.safe_load(config.read_text())) == set(ENV_IDS), "an entry for every env"
+    assert with_default_config(["--algo", "dtsinfer", "--env", "X"])[-2:] == ["-conf", str(config)]
+    own_config = ["--algo", "dtsinfer", "-conf", "mine.yml"]
+    assert with_default_config(own_config) == own_config
+    assert with_default_config(["--algo", "td3", "--env", "X"]) == ["--algo", "td3", "--env", "X"]
+    with pytest.raises(FileNotFoundError, match="No hyperparameter file"):
+        default_config("nope")
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_tiny_zoo_run_saves_a_loadable_model(env_id: str, tmp_path) -> None:
+    tiny = ["learning_starts:100", "batch_size:32", "context_batch_size:8", "policy_kwargs:dict(net_arch=[32, 32])"]
+    main(["--algo", "dtsinfer", "--env", env_id, "-n", "300", "-f", str(tmp_path), "--seed", "0", "-params", *tiny])
+    model_path = tmp_path / "dtsinfer" / f"{env_id}_1" / f"{env_id}.zip"
+    model = DTSInfer.load(model_path, device="cpu")
+    assert model.num_timesteps == 300
+    env = gym.make(env_id)
+    action, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
+    assert action.shape == env.action_space.shape and np.all(np.abs(action) <= env.action_space.high)
