@@ -1,22 +1,63 @@
-"""RL Zoo integration: this package's algorithms in ``rl_zoo3.ALGOS`` and its hyperparameter files as defaults."""
+"""RL Zoo integration: this package's algorithms in ``rl_zoo3.ALGOS``, their Optuna samplers, and the packaged
+hyperparameter files as defaults."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
+import optuna
+import rl_zoo3.hyperparams_opt
 import rl_zoo3.utils
 
 import sb3_dtsinfer.envs  # noqa: F401  (registers the environments)
 from sb3_dtsinfer.registry import ALGORITHMS
 
 CONFIG_FLAGS = ("-conf", "--conf-file")
+#: Named actor/critic sizes of the samplers (the Zoo's names).
+NET_ARCHS = {"small": [64, 64], "medium": [256, 256], "big": [400, 300]}
+
+
+def sample_dtsinfer_params(
+    trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any]
+) -> dict[str, Any]:
+    """Optuna sampler of DTSInfer (``-optimize``): learning rate, latent sizes, KL weight, context size, meta_tau, nets.
+
+    :param trial: the Optuna trial
+    :param n_actions: action size (unused: DTSInfer's exploration noise is a plain std)
+    :param n_envs: number of envs (unused)
+    :param additional_args: the Zoo's extra sampler arguments (unused)
+    :return: DTSInfer keyword arguments
+    """
+    sampled = {
+        "learning_rate": trial.suggest_float("learning_rate", 1e-4, 3e-3, log=True),
+        "kl_weight": trial.suggest_float("kl_weight", 1e-3, 1.0, log=True),
+        "context_batch_size": trial.suggest_categorical("context_batch_size", [16, 32, 64, 100]),
+        "meta_tau": trial.suggest_float("meta_tau", 0.1, 1.0),
+        "task_latent_dim": trial.suggest_categorical("task_latent_dim", [2, 5, 8]),
+        "state_latent_dim": trial.suggest_categorical("state_latent_dim", [4, 8, 16]),
+        "net_arch": trial.suggest_categorical("net_arch", list(NET_ARCHS)),
+    }
+    return convert_dtsinfer_params(sampled)
+
+
+def convert_dtsinfer_params(sampled: dict[str, Any]) -> dict[str, Any]:
+    """Turn sampled (or stored trial) values into DTSInfer keyword arguments: the policy's go to ``policy_kwargs``."""
+    params = dict(sampled)
+    policy_kwargs = {"net_arch": NET_ARCHS[params.pop("net_arch")]}
+    for name in ("task_latent_dim", "state_latent_dim"):
+        policy_kwargs[name] = params.pop(name)
+    return {**params, "policy_kwargs": policy_kwargs}
 
 
 def register_with_zoo() -> None:
-    """Add this package's algorithms to the Zoo's ``ALGOS`` (the Zoo builds its ``--algo`` choices from it)."""
+    """Add this package's algorithms to the Zoo's ``ALGOS`` (the Zoo builds its ``--algo`` choices from it) and
+    their samplers to its Optuna registry."""
     rl_zoo3.utils.ALGOS.update(ALGORITHMS)
+    rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER["dtsinfer"] = sample_dtsinfer_params
+    rl_zoo3.hyperparams_opt.HYPERPARAMS_CONVERTER["dtsinfer"] = convert_dtsinfer_params
 
 
 def default_config(algo: str) -> Path:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+import optuna
 import pytest
 import rl_zoo3.utils
 import yaml
@@ -37,3 +38,30 @@ def test_tiny_zoo_run_saves_a_loadable_model(env_id: str, tmp_path) -> None:
     env = gym.make(env_id)
     action, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
     assert action.shape == env.action_space.shape and np.all(np.abs(action) <= env.action_space.high)
+
+
+def test_optimize_workers_share_one_journal_storage(tmp_path) -> None:
+    storage = tmp_path / "study.log"
+    argv = ["--algo", "dtsinfer", "--env", "MultiTaskPointNav-v0", "-n", "200", "-f", str(tmp_path), "-optimize"]
+    argv += ["--n-trials", "1", "--n-jobs", "1", "--sampler", "random", "--pruner", "none", "--eval-episodes", "1"]
+    argv += ["--n-evaluations", "1", "--storage", str(storage), "--study-name", "shared"]
+    argv += ["-params", "learning_starts:100"]
+    for seed in ("0", "1"):  # two workers, one after the other, on the same study
+        main([*argv, "--seed", seed])
+    backend = optuna.storages.journal.JournalFileBackend(str(storage))
+    study = optuna.load_study(study_name="shared", storage=optuna.storages.JournalStorage(backend))
+    trials = [trial for trial in study.trials if trial.state == optuna.trial.TrialState.COMPLETE]
+    assert len(trials) == 2
+    assert {"kl_weight", "meta_tau", "task_latent_dim", "context_batch_size", "net_arch"} <= set(trials[0].params)
+
+
+def test_continue_training_from_a_saved_zip(tmp_path) -> None:
+    tiny = ["learning_starts:100", "batch_size:32", "policy_kwargs:dict(net_arch=[32, 32])"]
+    argv = ["--algo", "dtsinfer", "--env", "MultiTaskPointNav-v0", "-f", str(tmp_path), "--seed", "0"]
+    main([*argv, "-n", "300", "-params", *tiny])
+    first = tmp_path / "dtsinfer" / "MultiTaskPointNav-v0_1" / "MultiTaskPointNav-v0.zip"
+    main([*argv, "-n", "200", "-i", str(first), "-params", *tiny])
+    continued = DTSInfer.load(tmp_path / "dtsinfer" / "MultiTaskPointNav-v0_2" / "MultiTaskPointNav-v0.zip")
+    # the Zoo restarts the step count of a continued run (for every algorithm); the updates carry on
+    assert continued.num_timesteps == 200
+    assert continued._n_updates == DTSInfer.load(first)._n_updates + 100
