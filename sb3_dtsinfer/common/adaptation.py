@@ -158,6 +158,9 @@ class MetaEvalCallback(BaseCallback):
         self.tasks = [dict(task) for task in self.eval_env.get_attr("test_tasks", indices=[0])[0][:n_tasks]]
         if not self.tasks:
             raise ValueError("MetaEvalCallback needs at least one test task")
+        self.task_arrays = np.array(
+            [self.eval_env.env_method("task_to_array", task, indices=[0])[0] for task in self.tasks]
+        )
         self.eval_freq = eval_freq
         self.n_episodes = n_episodes
         self.deterministic = deterministic
@@ -190,9 +193,8 @@ class MetaEvalCallback(BaseCallback):
         )
         for episode, value in enumerate(result.mean, start=1):
             self.logger.record(f"meta_eval/return_ep{episode}", float(value))
-        task_arrays = np.array([np.concatenate([np.ravel(v) for v in task.values()]) for task in self.tasks])
         if result.latents.shape[-1] and len(self.tasks) > 3:
-            self.logger.record("meta_eval/task_readout_r2", task_readout_r2(result.latents[0], task_arrays))
+            self.logger.record("meta_eval/task_readout_r2", task_readout_r2(result.latents[0], self.task_arrays))
         self.evaluations_timesteps.append(self.num_timesteps)
         self.evaluations_results.append(result.returns)
         if self.log_path is not None:
@@ -200,7 +202,7 @@ class MetaEvalCallback(BaseCallback):
                 os.path.join(self.log_path, "evaluations.npz"),
                 timesteps=np.array(self.evaluations_timesteps),
                 results=np.array(self.evaluations_results),
-                tasks=task_arrays,
+                tasks=self.task_arrays,
             )
         final_return = float(result.mean[-1])
         if self.verbose:
