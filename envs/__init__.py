@@ -16,7 +16,14 @@ from .ant import AntGoalEnv
 from .base import GoalTaskMixin, MultiTaskMixin, Task
 from .cheetah import HalfCheetahFwdBackEnv, HalfCheetahVelEnv
 from .point import PointNavEnv
-from .wrappers import GaussianObservationNoise, ObservationDropout, RandomStrideObservationNoise
+from .wrappers import (
+    TRIAL_EPISODE_DONE,
+    GaussianObservationNoise,
+    ObservationDropout,
+    RandomStrideObservationNoise,
+    RandomTrainTask,
+    RL2Wrapper,
+)
 
 #: Episode length of every family (PEARL's and the paper's).
 MAX_EPISODE_STEPS = 200
@@ -35,6 +42,7 @@ for _env_id, _entry_point in ENV_IDS.items():
 __all__ = [
     "ENV_IDS",
     "MAX_EPISODE_STEPS",
+    "TRIAL_EPISODE_DONE",
     "AntGoalEnv",
     "GaussianObservationNoise",
     "GoalTaskMixin",
@@ -43,6 +51,8 @@ __all__ = [
     "MultiTaskMixin",
     "ObservationDropout",
     "PointNavEnv",
+    "RL2Wrapper",
     "RandomStrideObservationNoise",
+    "RandomTrainTask",
     "Task",
 ]

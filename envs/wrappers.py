@@ -1,6 +1,7 @@
-"""Gray-uncertainty models: observation corruptions used by the paper's noise experiments.
+"""Env wrappers: the gray-uncertainty models (observation corruptions of the paper's noise experiments), random
+training tasks for algorithms without a task schedule (the TD3 baseline) and RL^2's trials.
 
-Every wrapper draws from its own generator, seeded by ``reset(seed=...)`` (independently of the wrapped env's
+Every noise wrapper draws from its own generator, seeded by ``reset(seed=...)`` (independently of the wrapped env's
 generator, so the env's own randomness is unchanged), and corrupts only the state part of the observation: the
 task entries of an ``oracle=True`` observation, the task itself and the reward are never touched.
 """
@@ -126,3 +127,99 @@ class ObservationDropout(_ObservationCorruption):
 
     def _corrupt(self, state: np.ndarray) -> np.ndarray:
         return np.where(self._rng.random(state.shape) < self.p, 0.0, state)
+
+
+def _pinned_task(env: gym.Env, task: dict[str, Any] | None) -> dict[str, Any] | None:
+    """``task`` checked against the family of ``env`` (``None`` stays ``None``)."""
+    return None if task is None else env.unwrapped.validate_task(task)
+
+
+class RandomTrainTask(gym.Wrapper):
+    """Every episode on a training task drawn uniformly at random, for algorithms without a task schedule.
+
+    Plain SB3 algorithms (the TD3 baseline) train across the task distribution with it, e.g. as a Zoo
+    ``env_wrapper``. :meth:`set_task` pins a task for all following episodes (the evaluation protocol runs several
+    episodes on one task); ``set_task(None)`` goes back to random training tasks.
+
+    :param env: a multi-task env of :mod:`sb3_dtsinfer.envs` (possibly wrapped)
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        if not hasattr(env.unwrapped, "train_tasks"):
+            raise ValueError(f"{type(self).__name__} needs a multi-task env with train_tasks, got {env.unwrapped}")
+        self._rng = np.random.default_rng()
+        self.pinned_task: dict[str, Any] | None = None
+
+    def set_task(self, task: dict[str, Any] | None) -> None:
+        """Run every following episode on ``task`` (``None``: on random training tasks again)."""
+        self.pinned_task = _pinned_task(self.env, task)
+
+    def next_task(self) -> dict[str, Any]:
+        """The task of the next episode: the pinned one, else a random training task."""
+        if self.pinned_task is not None:
+            return self.pinned_task
+        tasks = self.env.unwrapped.train_tasks
+        return tasks[int(self._rng.integers(len(tasks)))]
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict]:
+        if seed is not None:
+            self._rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
+        options = dict(options or {})
+        options.setdefault("task", self.next_task())
+        return self.env.reset(seed=seed, options=options)
+
+
+#: ``info`` key that :class:`RL2Wrapper` sets at the end of every episode of a trial but the last.
+TRIAL_EPISODE_DONE = "trial_episode_done"
+
+
+class RL2Wrapper(RandomTrainTask):
+    """RL^2 (Duan et al., 2016): a trial of ``trial_episodes`` episodes on one task is one episode of the wrapper.
+
+    The observation is ``[s, a_prev, r_prev, done_prev]`` (zeros before the trial's first step; ``done_prev`` is 1 on
+    the first observation of each later episode). A recurrent policy (``sb3_contrib.RecurrentPPO``) keeps its hidden
+    state through the whole trial, because the wrapper only ends the trial: between its episodes the inner env is
+    reset on the same task and ``info["trial_episode_done"]`` is set. Each trial starts on a random training task
+    (or the one :meth:`set_task` pinned); the hidden state is the adaptation.
+
+    :param env: a multi-task env of :mod:`sb3_dtsinfer.envs` with a 1-D Box observation and a Box action space
+    :param trial_episodes: episodes per trial (the evaluation protocol's 3 by default)
+    """
+
+    def __init__(self, env: gym.Env, trial_episodes: int = 3) -> None:
+        super().__init__(env)
+        obs_space, action_space = env.observation_space, env.action_space
+        flat_box = isinstance(obs_space, spaces.Box) and len(obs_space.shape) == 1
+        if not flat_box or not isinstance(action_space, spaces.Box):
+            raise ValueError("RL2Wrapper needs a 1-D Box observation space and a Box action space")
+        if int(trial_episodes) < 1:
+            raise ValueError(f"trial_episodes must be >= 1, got {trial_episodes}")
+        self.trial_episodes = int(trial_episodes)
+        self.action_dim = int(np.prod(action_space.shape))
+        low = np.concatenate([obs_space.low, action_space.low.ravel(), [-np.inf, 0.0]]).astype(obs_space.dtype)
+        high = np.concatenate([obs_space.high, action_space.high.ravel(), [np.inf, 1.0]]).astype(obs_space.dtype)
+        self.observation_space = spaces.Box(low=low, high=high, dtype=obs_space.dtype)
+        self._task: dict[str, Any] | None = None
+        self._episode = 0
+
+    def _observation(self, obs: np.ndarray, action: np.ndarray, reward: float, done: bool) -> np.ndarray:
+        extra = np.concatenate([np.asarray(action, dtype=np.float64).ravel(), [float(reward), float(done)]])
+        return np.concatenate([obs, extra]).astype(self.observation_space.dtype)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        """Start a trial: its task, the inner env's first episode, zeros for the previous step."""
+        obs, info = super().reset(seed=seed, options=options)
+        self._task = self.env.unwrapped.task
+        self._episode = 0
+        return self._observation(obs, np.zeros(self.action_dim), 0.0, False), info
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        episode_over = terminated or truncated
+        if episode_over and self._episode + 1 < self.trial_episodes:
+            self._episode += 1
+            obs, _ = self.env.reset(options={"task": self._task})
+            info = {**info, TRIAL_EPISODE_DONE: True}
+            terminated = truncated = False
+        return self._observation(obs, action, float(reward), episode_over), float(reward), terminated, truncated, info

@@ -12,10 +12,12 @@ import optuna
 import rl_zoo3.hyperparams_opt
 import rl_zoo3.utils
 
-import sb3_dtsinfer.envs  # noqa: F401  (registers the environments)
+from sb3_dtsinfer.envs import ENV_IDS
 from sb3_dtsinfer.registry import ALGORITHMS
 
 CONFIG_FLAGS = ("-conf", "--conf-file")
+#: ``--algo`` name -> packaged hyperparameter file (the baselines' entries cover this package's envs only).
+PACKAGED_CONFIGS = {"dtsinfer": "dtsinfer.yml", "td3": "td3.yml"}
 #: Named actor/critic sizes of the samplers (the Zoo's names).
 NET_ARCHS = {"small": [64, 64], "medium": [256, 256], "big": [400, 300]}
 
@@ -61,19 +63,27 @@ def register_with_zoo() -> None:
 
 
 def default_config(algo: str) -> Path:
-    """The packaged hyperparameter file of ``algo`` (``sb3_dtsinfer/zoo_configs/<algo>.yml``)."""
-    path = Path(str(resources.files("sb3_dtsinfer.zoo_configs") / f"{algo}.yml"))
-    if not path.is_file():
+    """The packaged hyperparameter file of ``algo`` (see :data:`PACKAGED_CONFIGS`)."""
+    if algo not in PACKAGED_CONFIGS:
         raise FileNotFoundError(f"No hyperparameter file for {algo!r} in sb3_dtsinfer.zoo_configs")
-    return path
+    return Path(str(resources.files("sb3_dtsinfer.zoo_configs") / PACKAGED_CONFIGS[algo]))
+
+
+def flag_value(argv: Sequence[str], flag: str) -> str | None:
+    """The value after ``flag`` in ``argv`` (``None`` when it is absent)."""
+    if flag not in argv:
+        return None
+    position = list(argv).index(flag) + 1
+    return argv[position] if position < len(argv) else None
 
 
 def with_default_config(argv: Sequence[str]) -> list[str]:
-    """``argv`` with ``-conf <packaged file>`` added when it names one of this package's algorithms and no config."""
+    """``argv`` with ``-conf <packaged file>`` added when it has no config and names an algorithm with a packaged
+    file: this package's algorithms on any env, the baselines (``td3``, ...) on this package's envs."""
     argv = list(argv)
-    if any(flag in argv for flag in CONFIG_FLAGS) or "--algo" not in argv:
+    if any(flag in argv for flag in CONFIG_FLAGS):
         return argv
-    algo = argv[argv.index("--algo") + 1] if argv.index("--algo") + 1 < len(argv) else None
-    if algo not in ALGORITHMS:
+    algo, env_id = flag_value(argv, "--algo"), flag_value(argv, "--env")
+    if algo not in PACKAGED_CONFIGS or (algo not in ALGORITHMS and env_id not in ENV_IDS):
         return argv
     return [*argv, "-conf", str(default_config(algo))]

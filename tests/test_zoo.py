@@ -8,8 +8,10 @@ import optuna
 import pytest
 import rl_zoo3.utils
 import yaml
+from stable_baselines3 import TD3
 
 from sb3_dtsinfer import DTSInfer
+from sb3_dtsinfer.enjoy import main as enjoy
 from sb3_dtsinfer.envs import ENV_IDS
 from sb3_dtsinfer.train import main
 from sb3_dtsinfer.zoo import default_config, register_with_zoo, with_default_config
@@ -24,6 +26,9 @@ def test_registration_and_default_config() -> None:
     own_config = ["--algo", "dtsinfer", "-conf", "mine.yml"]
     assert with_default_config(own_config) == own_config
     assert with_default_config(["--algo", "td3", "--env", "X"]) == ["--algo", "td3", "--env", "X"]
+    baseline = with_default_config(["--algo", "td3", "--env", "MultiTaskPointNav-v0"])
+    assert baseline[-1] == str(default_config("td3")) and default_config("td3").is_file()
+    assert set(yaml.safe_load(default_config("td3").read_text())) == set(ENV_IDS)
     with pytest.raises(FileNotFoundError, match="No hyperparameter file"):
         default_config("nope")
 
@@ -65,3 +70,28 @@ def test_continue_training_from_a_saved_zip(tmp_path) -> None:
     # the Zoo restarts the step count of a continued run (for every algorithm); the updates carry on
     assert continued.num_timesteps == 200
     assert continued._n_updates == DTSInfer.load(first)._n_updates + 100
+
+
+TINY = ["learning_starts:100", "batch_size:32", "policy_kwargs:dict(net_arch=[32, 32])"]
+
+
+def test_enjoy_adapts_then_shows_a_held_out_task_headless(tmp_path, capsys) -> None:
+    argv = ["--algo", "dtsinfer", "--env", "MultiTaskPointNav-v0", "-f", str(tmp_path)]
+    main([*argv, "-n", "300", "--seed", "0", "-params", *TINY])
+    capsys.readouterr()
+    enjoy([*argv, "--no-render", "-n", "200", "--adapt-episodes", "2", "--test-task", "3"])
+    output = capsys.readouterr().out
+    assert "Adaptation returns by episode" in output and "Episode Reward" in output
+    adapted = [float(v) for v in output.split("Adaptation returns by episode: [")[1].split("]")[0].split(",")]
+    assert len(adapted) == 2
+    assert rl_zoo3.utils.ALGOS["dtsinfer"] is DTSInfer, "the loader is removed again"
+    with pytest.raises(ValueError, match="test tasks"):
+        enjoy([*argv, "--no-render", "-n", "10", "--test-task", "1000"])
+
+
+def test_td3_baseline_trains_across_tasks_with_the_packaged_config(tmp_path) -> None:
+    main(["--algo", "td3", "--env", "MultiTaskPointNav-v0", "-n", "600", "-f", str(tmp_path), "-params", *TINY])
+    run = tmp_path / "td3" / "MultiTaskPointNav-v0_1"
+    model = TD3.load(run / "MultiTaskPointNav-v0.zip")
+    assert model.num_timesteps == 600
+    assert "RandomTrainTask" in (run / "MultiTaskPointNav-v0" / "config.yml").read_text()

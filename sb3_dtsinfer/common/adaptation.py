@@ -3,20 +3,29 @@
 :func:`evaluate_adaptation` follows PEARL's evaluation protocol: for each task, start from the prior, run
 ``n_episodes`` episodes one after another on that task, and update the posterior from every collected transition,
 between episodes (``context_update="episode"``) or after every step (``"step"``), as the model does in training.
+
+The same protocol measures the baselines without task inference through :class:`EpisodicAgent`: a plain SB3 model
+(the TD3 baseline) runs the episodes unchanged, a recurrent one on :class:`~sb3_dtsinfer.envs.RL2Wrapper` (RL^2)
+keeps its hidden state through the trial, which is its adaptation.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_dtsinfer.common.task_inference import MetaRLAlgorithm, as_vec_env
 from sb3_dtsinfer.envs.base import Task
+from sb3_dtsinfer.envs.wrappers import TRIAL_EPISODE_DONE
 
 
 @dataclass
@@ -49,8 +58,68 @@ class AdaptationResult:
         return {"mean": self.mean.tolist(), "std": self.std.tolist()}
 
 
+class EpisodicAgent:
+    """The adaptation interface of :class:`MetaRLAlgorithm` for an SB3 model without task inference.
+
+    Episodes run one after another on each sub-env's task, with ``predict(obs, state, episode_start)`` as SB3's
+    recurrent policies expect: a plain policy ignores the state, a recurrent one keeps it until the env ends its
+    episode. On :class:`~sb3_dtsinfer.envs.RL2Wrapper` an env episode is a trial of several task episodes
+    (``info["trial_episode_done"]`` between them), so the hidden state carries over from one task episode to the
+    next, as RL^2 is meant to adapt.
+
+    :param model: a trained SB3 model
+    """
+
+    uses_task_inference = False
+
+    def __init__(self, model: BaseAlgorithm) -> None:
+        self.model = model
+
+    @contextmanager
+    def separate_task_inference(self) -> Iterator[None]:
+        """Nothing to save: the state lives only inside :meth:`run_adaptation_episodes`."""
+        yield
+
+    def run_adaptation_episodes(
+        self,
+        env: VecEnv,
+        tasks: Sequence[Task | None],
+        n_episodes: int,
+        deterministic: bool,
+        sample_latent: bool,
+    ) -> np.ndarray:
+        """Run ``n_episodes`` task episodes on every sub-env (see :meth:`MetaRLAlgorithm.run_adaptation_episodes`).
+
+        :param sample_latent: unused (there is no latent)
+        :return: ``(env.num_envs, n_episodes)`` episode returns
+        """
+        n_envs = env.num_envs
+        for env_index, task in enumerate(tasks):
+            if task is not None:
+                env.env_method("set_task", task, indices=[env_index])
+        returns = np.zeros((n_envs, n_episodes))
+        finished = np.zeros(n_envs, dtype=np.int64)
+        obs = env.reset()
+        state: Any = None
+        episode_starts = np.ones(n_envs, dtype=bool)
+        while (finished < n_episodes).any():
+            actions, state = self.model.predict(obs, state, episode_starts, deterministic)
+            obs, rewards, dones, infos = env.step(actions)
+            running = np.flatnonzero(finished < n_episodes)
+            returns[running, finished[running]] += rewards[running]
+            episode_ends = dones | np.array([info.get(TRIAL_EPISODE_DONE, False) for info in infos])
+            finished[running] += episode_ends[running]
+            episode_starts = dones
+        return returns
+
+
+def adaptation_agent(model: BaseAlgorithm) -> MetaRLAlgorithm | EpisodicAgent:
+    """``model`` itself if it infers tasks (DTSInfer, PEARL), else ``model`` as an :class:`EpisodicAgent`."""
+    return model if isinstance(model, MetaRLAlgorithm) else EpisodicAgent(model)
+
+
 def evaluate_adaptation(
-    model: MetaRLAlgorithm,
+    model: BaseAlgorithm,
     env: gym.Env | VecEnv,
     n_episodes: int = 3,
     tasks: list[Task] | None = None,
@@ -60,7 +129,7 @@ def evaluate_adaptation(
 ) -> AdaptationResult:
     """Meta-test returns by episode index on each task, starting from the prior (PEARL's protocol).
 
-    :param model: a trained (or loaded) meta-RL model
+    :param model: a trained (or loaded) meta-RL model, or a baseline without task inference (see :class:`EpisodicAgent`)
     :param env: a plain env or a VecEnv (wrappers such as the noise models are fine); sub-envs run tasks in parallel
     :param n_episodes: episodes per task, run one after another with the posterior carried over
     :param tasks: the tasks (default: the env's ``test_tasks``)
@@ -77,14 +146,15 @@ def evaluate_adaptation(
         tasks = vec_env.get_attr("test_tasks", indices=[0])[0]
     tasks = [dict(task) for task in tasks]
     n_envs = vec_env.num_envs
+    agent = adaptation_agent(model)
     all_returns, latents = [], []
-    with model.separate_task_inference():
+    with agent.separate_task_inference():
         for _ in range(n_repeats):
             repeat_returns, repeat_latents = [], []
             for start in range(0, len(tasks), n_envs):
                 group: list[Task | None] = list(tasks[start : start + n_envs])
-                returns = model.run_adaptation_episodes(vec_env, group, n_episodes, deterministic, sample_latent)
-                latent = model.posterior()[0].cpu().numpy() if model.uses_task_inference else np.zeros((n_envs, 0))
+                returns = agent.run_adaptation_episodes(vec_env, group, n_episodes, deterministic, sample_latent)
+                latent = agent.posterior()[0].cpu().numpy() if agent.uses_task_inference else np.zeros((n_envs, 0))
                 repeat_returns.append(returns[: len(group)])
                 repeat_latents.append(latent[: len(group)])
             all_returns.append(np.concatenate(repeat_returns))

@@ -8,12 +8,14 @@ import pytest
 import torch as th
 import yaml
 from rl_zoo3.utils import get_callback_list
+from sb3_contrib import RecurrentPPO
+from stable_baselines3 import TD3
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 
 from sb3_dtsinfer import DTSInfer, MetaEvalCallback
 from sb3_dtsinfer.common.adaptation import evaluate_adaptation, task_readout_r2
-from sb3_dtsinfer.envs import GaussianObservationNoise
+from sb3_dtsinfer.envs import GaussianObservationNoise, RandomTrainTask, RL2Wrapper
 
 POINT = "MultiTaskPointNav-v0"
 
@@ -117,3 +119,42 @@ callback:
     callbacks = get_callback_list(yaml.safe_load(yaml_text))
     assert len(callbacks) == 1 and isinstance(callbacks[0], MetaEvalCallback)
     assert len(callbacks[0].tasks) == 5 and callbacks[0].n_episodes == 2
+
+
+def _recording_predict(model, starts: list[bool]):
+    """Wrap ``model.predict`` to record the ``episode_start`` flag of the first sub-env at every call."""
+    predict = model.predict
+
+    def recorded(obs, state=None, episode_start=None, deterministic=False):
+        starts.append(bool(episode_start[0]))
+        return predict(obs, state, episode_start, deterministic)
+
+    return recorded
+
+
+def test_recurrent_baseline_keeps_its_state_through_an_rl2_trial(monkeypatch) -> None:
+    model = RecurrentPPO("MlpLstmPolicy", RL2Wrapper(gym.make(POINT)), n_steps=32, batch_size=32, seed=0)
+    starts: list[bool] = []
+    monkeypatch.setattr(model, "predict", _recording_predict(model, starts))
+    tasks = gym.make(POINT).unwrapped.test_tasks[:2]
+    result = evaluate_adaptation(model, RL2Wrapper(gym.make(POINT), trial_episodes=3), n_episodes=3, tasks=tasks)
+    assert result.returns.shape == (2, 3) and result.latents.shape == (1, 2, 0)
+    assert len(starts) == 2 * 600 and sum(starts) == 2, "the LSTM is reset only at the start of each task's trial"
+    assert len(set(np.round(result.returns[:, 0], 3))) == 2, "each row ran its own task"
+
+
+def test_plain_baseline_runs_episodes_unchanged_and_matches_a_manual_rollout(monkeypatch) -> None:
+    model = TD3("MlpPolicy", RandomTrainTask(gym.make(POINT)), policy_kwargs={"net_arch": [16]}, seed=0)
+    starts: list[bool] = []
+    monkeypatch.setattr(model, "predict", _recording_predict(model, starts))
+    task = gym.make(POINT).unwrapped.test_tasks[0]
+    result = evaluate_adaptation(model, RandomTrainTask(gym.make(POINT)), n_episodes=2, tasks=[task])
+    assert np.flatnonzero(starts).tolist() == [0, 200]
+    monkeypatch.undo()
+    env = gym.make(POINT)
+    obs, _ = env.reset(options={"task": task})
+    manual = 0.0
+    for _ in range(200):
+        obs, reward, *_ = env.step(model.predict(obs, deterministic=True)[0])
+        manual += reward
+    np.testing.assert_allclose(result.returns[0], [manual, manual], rtol=1e-5)

@@ -7,7 +7,14 @@ import numpy as np
 import pytest
 
 import sb3_dtsinfer  # noqa: F401
-from sb3_dtsinfer.envs import GaussianObservationNoise, ObservationDropout, RandomStrideObservationNoise
+from sb3_dtsinfer.envs import (
+    TRIAL_EPISODE_DONE,
+    GaussianObservationNoise,
+    ObservationDropout,
+    RandomStrideObservationNoise,
+    RandomTrainTask,
+    RL2Wrapper,
+)
 
 N_STEPS = 2000
 
@@ -122,3 +129,53 @@ def test_wrappers_do_not_change_the_env_randomness() -> None:
 def test_invalid_arguments(make_wrapper, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         make_wrapper(gym.make("MultiTaskPointNav-v0"))
+
+
+def _goal(env: gym.Env) -> tuple[float, float]:
+    return env.unwrapped.task["goal"]
+
+
+def test_random_train_task_draws_training_tasks_and_pins_on_request() -> None:
+    env = RandomTrainTask(gym.make("MultiTaskPointNav-v0"))
+    env.reset(seed=0)
+    train_goals = {task["goal"] for task in env.unwrapped.train_tasks}
+    goals = [_goal(env) for _ in range(30) if env.reset() is not None]
+    assert set(goals) <= train_goals and len(set(goals)) > 10, "a fresh training task per episode"
+    test_task = env.unwrapped.test_tasks[0]
+    env.set_task(test_task)
+    assert {_goal(env) for _ in range(5) if env.reset() is not None} == {test_task["goal"]}, "pinned"
+    env.set_task(None)
+    assert len({_goal(env) for _ in range(10) if env.reset() is not None}) > 1
+    with pytest.raises(ValueError, match="keys"):
+        env.set_task({"velocity": 1.0})
+    with pytest.raises(ValueError, match="multi-task env"):
+        RandomTrainTask(gym.make("Pendulum-v1"))
+
+
+def test_rl2_wrapper_observation_and_trial_boundaries() -> None:
+    env = RL2Wrapper(gym.make("MultiTaskPointNav-v0"), trial_episodes=3)
+    assert env.observation_space.shape == (2 + 2 + 2,)
+    obs, _ = env.reset(seed=0)
+    np.testing.assert_array_equal(obs[2:], 0.0)
+    goal = _goal(env)
+    action = np.array([0.05, -0.05], dtype=np.float32)
+    boundaries, rewards = [], []
+    for step in range(1, 601):
+        obs, reward, terminated, truncated, info = env.step(action)
+        rewards.append(reward)
+        assert _goal(env) == goal, "one task for the whole trial"
+        np.testing.assert_allclose(obs[2:4], action)
+        assert obs[4] == np.float32(reward)
+        if info.get(TRIAL_EPISODE_DONE):
+            boundaries.append(step)
+            assert obs[5] == 1.0 and not (terminated or truncated)
+            np.testing.assert_array_equal(obs[:2], 0.0, err_msg="the next episode starts at the origin")
+        else:
+            assert obs[5] == (1.0 if step == 600 else 0.0)
+        if terminated or truncated:
+            break
+    assert boundaries == [200, 400] and step == 600, "a trial is 3 episodes of 200 steps"
+    np.testing.assert_allclose(rewards[:200], rewards[200:400], err_msg="each episode restarts the same task")
+    assert len({_goal(env) for _ in range(10) if env.reset() is not None}) > 1, "each trial draws a task"
+    with pytest.raises(ValueError, match="trial_episodes"):
+        RL2Wrapper(gym.make("MultiTaskPointNav-v0"), trial_episodes=0)
