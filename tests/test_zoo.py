@@ -6,11 +6,13 @@ import gymnasium as gym
 import numpy as np
 import optuna
 import pytest
+import rl_zoo3.enjoy
 import rl_zoo3.utils
 import yaml
 from stable_baselines3 import TD3
 
 from sb3_dtsinfer import DTSInfer
+from sb3_dtsinfer.enjoy import adapting_enjoy
 from sb3_dtsinfer.enjoy import main as enjoy
 from sb3_dtsinfer.envs import ENV_IDS
 from sb3_dtsinfer.train import main
@@ -95,3 +97,13 @@ def test_td3_baseline_trains_across_tasks_with_the_packaged_config(tmp_path) -> 
     model = TD3.load(run / "MultiTaskPointNav-v0.zip")
     assert model.num_timesteps == 600
     assert "RandomTrainTask" in (run / "MultiTaskPointNav-v0" / "config.yml").read_text()
+
+
+def test_adapting_enjoy_puts_the_env_on_the_chosen_test_task() -> None:
+    register_with_zoo()
+    with adapting_enjoy("dtsinfer", n_episodes=0, test_task=3) as loader:
+        env = rl_zoo3.enjoy.create_test_env("MultiTaskPointNav-v0", n_envs=1, should_render=False, hyperparams={})
+        assert rl_zoo3.utils.ALGOS["dtsinfer"] is loader and loader.env is env
+    env.reset()
+    assert env.get_attr("task")[0] == env.get_attr("test_tasks")[0][3]
+    assert rl_zoo3.enjoy.create_test_env is not None and rl_zoo3.utils.ALGOS["dtsinfer"] is DTSInfer
