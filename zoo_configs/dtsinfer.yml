@@ -3,6 +3,11 @@
 # (docs/pointnav_investigation.md section 7): learning_starts 10000, context_update "episode", kl_weight 0.1,
 # episodes_per_task 2, meta_tau 0.5, task_batch_size 8, context_batch_size 32, z_c size 5, z_s size 8.
 # Every entry runs sb3_dtsinfer.MetaEvalCallback (meta_eval/return_ep1..3 in the logs).
+# The ablations of Table II are flags on these entries (the Zoo keys entries by env id, so they are not entries):
+#   w/o z_c:   -params use_task_inference:False
+#   w/o prior: -params use_meta_prior:False
+#   w/o z_s:   -params use_state_inference:False
+# The plain TD3 baseline is SB3's TD3: --algo td3 (zoo_configs/td3.yml).
 
 MultiTaskPointNav-v0:
   n_timesteps: !!float 5e4  # the reproduction's "small" budget; 30k already shows adaptation
