@@ -107,3 +107,18 @@ def test_adapting_enjoy_puts_the_env_on_the_chosen_test_task() -> None:
     env.reset()
     assert env.get_attr("task")[0] == env.get_attr("test_tasks")[0][3]
     assert rl_zoo3.enjoy.create_test_env is not None and rl_zoo3.utils.ALGOS["dtsinfer"] is DTSInfer
+
+
+@pytest.mark.parametrize(
+    ("flag", "missing"),
+    [("use_task_inference", "task_encoder"), ("use_state_inference", "state_vae"), ("use_meta_prior", None)],
+)
+def test_ablations_from_the_command_line(flag: str, missing: str | None, tmp_path) -> None:
+    env_id = "MultiTaskPointNav-v0"
+    main(["--algo", "dtsinfer", "--env", env_id, "-n", "200", "-f", str(tmp_path), "-params", *TINY, f"{flag}:False"])
+    model = DTSInfer.load(tmp_path / "dtsinfer" / f"{env_id}_1" / f"{env_id}.zip")
+    assert getattr(model, flag) is False
+    if missing is None:
+        assert model.meta_parameters is None
+    else:
+        assert getattr(model.policy, missing) is None
