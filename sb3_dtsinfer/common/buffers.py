@@ -22,6 +22,8 @@ from stable_baselines3.common.vec_env import VecNormalize
 from sb3_dtsinfer.envs.base import Task
 
 TaskKey = tuple[tuple[str, tuple[float, ...]], ...]
+#: ``info`` key with which the task schedule keeps a transition out of the context buffer (RL buffer only).
+COLLECT_CONTEXT = "collect_context"
 
 
 def task_key(task: Task) -> TaskKey:
@@ -101,8 +103,10 @@ class TaskStore:
         reward: np.ndarray,
         done: np.ndarray,
     ) -> None:
-        """Append one transition per environment to the store of its task."""
+        """Append one transition per environment to the store of its task (``task_ids[row] < 0``: skip the row)."""
         for row, task in enumerate(task_ids):  # a loop over environments (a few), not tasks
+            if task < 0:
+                continue
             pos = self.positions[task]
             self.observations[task, pos] = obs[row]
             self.next_observations[task, pos] = next_obs[row]
@@ -203,7 +207,10 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         done: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        """Store one transition per environment in its task's RL and context buffers (SB3's signature)."""
+        """Store one transition per environment in its task's RL and context buffers (SB3's signature).
+
+        A transition whose info has ``collect_context=False`` goes into the RL buffer only (PEARL's extra RL steps).
+        """
         task_ids = self.task_index.indices_from_infos(infos)
         obs = obs.reshape(self.n_envs, -1)
         next_obs = next_obs.reshape(self.n_envs, -1)
@@ -211,8 +218,9 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         done = np.asarray(done, dtype=np.float32)
         if self.handle_timeout_termination:
             done = done * (1.0 - np.array([info.get("TimeLimit.truncated", False) for info in infos], dtype=np.float32))
-        for store in (self.transitions, self.context):
-            store.add(task_ids, obs, next_obs, action, reward, done)
+        self.transitions.add(task_ids, obs, next_obs, action, reward, done)
+        collects = np.array([info.get(COLLECT_CONTEXT, True) for info in infos], dtype=bool)
+        self.context.add(np.where(collects, task_ids, -1), obs, next_obs, action, reward, done)
 
     def clear_context(self, task_ids: np.ndarray | Sequence[int]) -> None:
         """Empty the context buffers of the given tasks (before a new visit, as PEARL)."""

@@ -19,6 +19,8 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from torch import nn
 
+from sb3_dtsinfer.common.buffers import COLLECT_CONTEXT
+
 if TYPE_CHECKING:
     from sb3_dtsinfer.common.task_inference import MetaRLAlgorithm
 
@@ -104,7 +106,9 @@ class MetaTaskCallback(BaseCallback):
 
     At each step it feeds the new transitions to the model's online posterior and refreshes the ``z_c`` the policy acts
     on; at each episode end it starts the next episode (fresh posterior sample) and, at the end of a block, records the
-    task's parameters, blends and loads the meta-parameters, moves to the next task and resets the posterior.
+    task's parameters, blends and loads the meta-parameters, moves to the next task and resets the posterior. The
+    model's ``visit_phase`` says which episodes of a block act on a prior sample and which collect context (their
+    transitions enter the context buffer and the posterior; the others get ``info["collect_context"] = False``).
 
     :param verbose: verbosity level
     """
@@ -137,8 +141,12 @@ class MetaTaskCallback(BaseCallback):
                 for env_index in range(n_envs):
                     self._schedule(env_index, self.model.task_rng.integers(self.n_tasks))
         self.model.reset_task_inference(n_envs)
-        self.model.start_episodes(np.arange(n_envs))
+        self._start_episodes(np.arange(n_envs))
         self.model.update_acting_latent()
+
+    def _start_episodes(self, env_indices: np.ndarray) -> None:
+        acts_on_prior, _ = self.model.visit_phase(self.block_episode[env_indices])
+        self.model.start_episodes(env_indices, from_prior=acts_on_prior)
 
     def _schedule(self, env_index: int, task_id: int) -> None:
         """Make ``task_id`` the task of env ``env_index``'s next episode."""
@@ -146,18 +154,23 @@ class MetaTaskCallback(BaseCallback):
         self.training_env.env_method("set_task", self.model.train_tasks[task_id], indices=[env_index])
 
     def _on_step(self) -> bool:
+        infos = self.locals["infos"]
+        _, collects_context = self.model.visit_phase(self.block_episode)
+        for info, collects in zip(infos, collects_context, strict=True):
+            info[COLLECT_CONTEXT] = bool(collects)  # read by the replay buffer, which stores after this call
         self.model.observe_transitions(
             self.locals["buffer_actions"],
             self.locals["new_obs"],
             self.locals["rewards"],
             self.locals["dones"],
-            self.locals["infos"],
+            infos,
+            env_mask=collects_context,
         )
         ended = np.flatnonzero(self.locals["dones"])
         for env_index in ended:
             self._end_episode(int(env_index))
         if len(ended):
-            self.model.start_episodes(ended)
+            self._start_episodes(ended)
         self.model.update_acting_latent()
         return True
 

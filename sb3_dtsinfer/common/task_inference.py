@@ -26,11 +26,21 @@ from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from torch import nn
 
+from sb3_dtsinfer.common.buffers import MultiTaskReplayBuffer, TaskBatch
 from sb3_dtsinfer.common.meta import MetaParameters, MetaTaskCallback
-from sb3_dtsinfer.common.task_encoder import OnlinePosterior
+from sb3_dtsinfer.common.task_encoder import OnlinePosterior, kl_to_standard_normal
 from sb3_dtsinfer.envs.base import Task, canonical_task
 
 CONTEXT_UPDATES = ("episode", "step")
+#: Model attributes that are rebuilt, not saved: the meta-parameters go in the torch state, the rest is transient.
+TRANSIENT_META_STATE = (
+    "meta_parameters",
+    "task_rng",
+    "online_posterior",
+    "_latent_noise",
+    "_episode_mean",
+    "_episode_variance",
+)
 
 
 def as_vec_env(env: gym.Env | VecEnv) -> VecEnv:
@@ -76,12 +86,79 @@ class MetaRLAlgorithm:
     meta_parameters: MetaParameters | None
     task_rng: np.random.Generator
 
+    task_batch_size: int
+    context_batch_size: int
+    context_capacity: int
+
     # ----- set-up --------------------------------------------------------------------------------------------------
-    def _check_meta_arguments(self, episodes_per_task: int, context_update: str) -> None:
+    def _check_meta_arguments(
+        self,
+        episodes_per_task: int,
+        context_update: str,
+        task_batch_size: int,
+        context_batch_size: int,
+        context_capacity: int,
+        batch_size: int,
+    ) -> None:
+        """``ValueError`` for meta-RL arguments out of range (before the SB3 base class is built)."""
         if int(episodes_per_task) < 1:
             raise ValueError(f"episodes_per_task must be >= 1, got {episodes_per_task}")
         if context_update not in CONTEXT_UPDATES:
             raise ValueError(f"context_update must be one of {CONTEXT_UPDATES}, got {context_update!r}")
+        for name, value in (
+            ("task_batch_size", task_batch_size),
+            ("context_batch_size", context_batch_size),
+            ("context_capacity", context_capacity),
+        ):
+            if int(value) < 1:
+                raise ValueError(f"{name} must be >= 1, got {value}")
+        if batch_size < task_batch_size:
+            raise ValueError(f"batch_size ({batch_size}) must be >= task_batch_size ({task_batch_size})")
+
+    def _set_meta_arguments(
+        self,
+        episodes_per_task: int,
+        context_update: str,
+        task_batch_size: int,
+        context_batch_size: int,
+        context_capacity: int,
+        require_tasks: bool,
+    ) -> None:
+        """Store the checked meta-RL arguments and read the training tasks of the env (after the SB3 base class)."""
+        self.episodes_per_task = int(episodes_per_task)
+        self.context_update = context_update
+        self.task_batch_size = int(task_batch_size)
+        self.context_batch_size = int(context_batch_size)
+        self.context_capacity = int(context_capacity)
+        self.train_tasks = train_tasks_of(self.env, require=require_tasks)
+
+    def _meta_replay_buffer_kwargs(self) -> dict[str, Any]:
+        """The :class:`MultiTaskReplayBuffer` arguments (call in ``_setup_model`` before SB3's)."""
+        if self.train_tasks is not None:  # after load() they come back from JSON, with lists for tuples
+            self.train_tasks = [canonical_task(task) for task in self.train_tasks]
+        self.replay_buffer_class = MultiTaskReplayBuffer
+        return {
+            **self.replay_buffer_kwargs,
+            "tasks": self.train_tasks,
+            "context_capacity": self.context_capacity,
+            "seed": self.seed,
+        }
+
+    def _setup_task_inference(self) -> None:
+        """The task schedule's generator and the posteriors at the prior (call in ``_setup_model`` after SB3's)."""
+        self.task_rng = np.random.default_rng(self.seed)
+        self.reset_task_inference(self.n_envs)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), *TRANSIENT_META_STATE]  # type: ignore[misc]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, tensors = super()._get_torch_save_params()  # type: ignore[misc]
+        if self.policy.task_encoder is not None:
+            state_dicts.append("policy.task_encoder.optimizer")
+        if self.meta_parameters is not None:
+            state_dicts.append("meta_parameters")
+        return state_dicts, tensors
 
     @property
     def uses_task_inference(self) -> bool:
@@ -146,18 +223,38 @@ class MetaRLAlgorithm:
         self.reset_posterior()
         self.policy.reset_task_latent()
 
-    def start_episodes(self, env_indices: Sequence[int] | np.ndarray, sample_latent: bool = True) -> None:
+    def visit_phase(self, visit_episode: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """How the training episodes of a task visit collect data, by their index inside the visit.
+
+        :param visit_episode: index of each running episode inside its task visit (0 .. ``episodes_per_task - 1``)
+        :return: ``(acts_on_prior, collects_context)``: whether the episode acts on a prior sample (instead of the
+            posterior of the visit's context so far), and whether its transitions enter the context buffer and the
+            posterior. DTS-Infer: every episode acts on the posterior and collects context
+        """
+        return np.zeros(len(visit_episode), dtype=bool), np.ones(len(visit_episode), dtype=bool)
+
+    def start_episodes(
+        self,
+        env_indices: Sequence[int] | np.ndarray,
+        sample_latent: bool = True,
+        from_prior: np.ndarray | None = None,
+    ) -> None:
         """New episodes: freeze the posterior they start from and draw their posterior-sampling noise.
 
         :param env_indices: the environments whose episode starts
         :param sample_latent: act on ``mean + std * eps`` (posterior sampling); ``False``: on the posterior mean
+        :param from_prior: per environment of ``env_indices``, act on the prior instead (default: none)
         """
         if not self.uses_task_inference:
             return
         index = th.as_tensor(np.asarray(env_indices), dtype=th.long, device=self.device)
         mean, variance = self.online_posterior.distribution()
-        self._episode_mean[index] = mean[index]
-        self._episode_variance[index] = variance[index]
+        mean, variance = mean[index], variance[index]
+        if from_prior is not None:
+            prior = th.as_tensor(np.asarray(from_prior), dtype=th.bool, device=self.device).unsqueeze(-1)
+            mean, variance = mean.masked_fill(prior, 0.0), variance.masked_fill(prior, 1.0)
+        self._episode_mean[index] = mean
+        self._episode_variance[index] = variance
         noise = th.randn(len(index), self.task_latent_dim, device=self.device)
         self._latent_noise[index] = noise if sample_latent else th.zeros_like(noise)
 
@@ -183,12 +280,15 @@ class MetaRLAlgorithm:
         rewards: np.ndarray,
         dones: np.ndarray,
         infos: list[dict[str, Any]],
+        env_mask: np.ndarray | None = None,
     ) -> None:
         """Multiply the factors of the transitions ``(self._last_obs, actions, rewards, next obs)`` into the posteriors.
 
         ``actions`` are the buffer (scaled) actions; the next observation of an ended episode is its terminal one.
+
+        :param env_mask: the environments whose transitions count (default: all)
         """
-        if not self.uses_task_inference:
+        if not self.uses_task_inference or (env_mask is not None and not env_mask.any()):
             return
         next_obs = np.array(new_obs, dtype=np.float32, copy=True)
         for env_index in np.flatnonzero(dones):
@@ -197,7 +297,12 @@ class MetaRLAlgorithm:
                 next_obs[env_index] = (
                     self._vec_normalize_env.normalize_obs(terminal) if self._vec_normalize_env is not None else terminal
                 )
-        self.observe_context(self.context_rows(self._last_obs, actions, rewards, next_obs))
+        rows = self.context_rows(self._last_obs, actions, rewards, next_obs)
+        if env_mask is None or env_mask.all():
+            self.observe_context(rows)
+        else:
+            selected = th.as_tensor(np.flatnonzero(env_mask), device=self.device)
+            self.observe_context(rows[selected], selected)
 
     def context_rows(self, obs: Any, actions: Any, rewards: Any, next_obs: Any) -> th.Tensor:
         """Context transitions ``[s, a, r, s']`` as one ``(n, context_dim)`` float tensor."""
@@ -212,6 +317,46 @@ class MetaRLAlgorithm:
     def observe_context(self, rows: th.Tensor, env_indices: th.Tensor | None = None) -> None:
         """Multiply the factors of context ``rows`` (one per selected environment) into their posteriors."""
         self.online_posterior.add(*self.policy.task_encoder(rows), env_indices)
+
+    # ----- training batches ----------------------------------------------------------------------------------------
+    def infer_batch_task_latent(self, task_ids: np.ndarray) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """Eq. (1): ``z_c ~ q(z_c | c)`` per task from a context batch of its buffer ``B_C``, with the KL and std.
+
+        With ``context_update="step"`` each task's context keeps a uniformly random number (0 to
+        ``context_batch_size``) of its transitions, so the critic learns from the posteriors seen inside an episode.
+
+        :return: ``(z_c, mean KL to the prior, mean posterior std)``; ``z_c`` is ``(n_tasks, z_c_dim)``, with the
+            gradient into the encoder
+        """
+        n_tasks = len(task_ids)
+        if not self.uses_task_inference:
+            empty = th.zeros(n_tasks, 0, device=self.device)
+            return empty, th.zeros((), device=self.device), th.zeros((), device=self.device)
+        context = self.replay_buffer.sample_context(task_ids, self.context_batch_size, self._vec_normalize_env)
+        rows = self.context_rows_from_batch(context)
+        mask = None
+        if self.context_update == "step":
+            sizes = th.randint(0, self.context_batch_size + 1, (n_tasks, 1), device=self.device)
+            mask = (th.arange(self.context_batch_size, device=self.device) < sizes).float()
+        mean, variance = self.policy.task_encoder.posterior(rows, mask)
+        z_c = mean + variance.sqrt() * th.randn_like(mean)
+        return z_c, kl_to_standard_normal(mean, variance).mean(), variance.sqrt().mean()
+
+    @staticmethod
+    def context_rows_from_batch(batch: TaskBatch) -> th.Tensor:
+        """``[s, a, r, s']`` rows of a per-task batch: ``(n_tasks, n, context_dim)``."""
+        return th.cat([batch.observations, batch.actions, batch.rewards.unsqueeze(-1), batch.next_observations], dim=-1)
+
+    def sample_meta_batch(self, batch_size: int) -> tuple[np.ndarray, int, TaskBatch]:
+        """A meta-batch: ``task_batch_size`` tasks (at most ``batch_size``) with ``batch_size // n_tasks`` RL
+        transitions each.
+
+        :return: ``(task_ids, per_task, batch)``
+        """
+        n_tasks = min(self.task_batch_size, batch_size)
+        per_task = batch_size // n_tasks
+        task_ids = self.replay_buffer.sample_tasks(n_tasks)
+        return task_ids, per_task, self.replay_buffer.sample_task_batch(task_ids, per_task, self._vec_normalize_env)
 
     # ----- adaptation (meta-test) ----------------------------------------------------------------------------------
     def run_adaptation_episodes(

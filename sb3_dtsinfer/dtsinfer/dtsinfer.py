@@ -16,12 +16,10 @@ from stable_baselines3.td3 import TD3
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_dtsinfer.common.buffers import MultiTaskReplayBuffer, TaskBatch
+from sb3_dtsinfer.common.buffers import MultiTaskReplayBuffer
 from sb3_dtsinfer.common.meta import MetaParameters, check_blend_arguments
-from sb3_dtsinfer.common.task_encoder import kl_to_standard_normal
-from sb3_dtsinfer.common.task_inference import MetaRLAlgorithm, train_tasks_of
+from sb3_dtsinfer.common.task_inference import MetaRLAlgorithm
 from sb3_dtsinfer.dtsinfer.policies import DTSInferPolicy, MlpPolicy
-from sb3_dtsinfer.envs.base import canonical_task
 
 #: What ``learn()`` runs without an argument: the paper's budget.
 DEFAULT_TOTAL_TIMESTEPS = 1_000_000
@@ -153,16 +151,9 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         ):
             if value < 0:
                 raise ValueError(f"{name} must be >= 0, got {value}")
-        for name, value in (
-            ("task_batch_size", task_batch_size),
-            ("context_batch_size", context_batch_size),
-            ("context_capacity", context_capacity),
-        ):
-            if int(value) < 1:
-                raise ValueError(f"{name} must be >= 1, got {value}")
-        if batch_size < task_batch_size:
-            raise ValueError(f"batch_size ({batch_size}) must be >= task_batch_size ({task_batch_size})")
-        self._check_meta_arguments(episodes_per_task, context_update)
+        self._check_meta_arguments(
+            episodes_per_task, context_update, task_batch_size, context_batch_size, context_capacity, batch_size
+        )
         env = maybe_make_env(env, verbose)
         if env is not None:
             self._check_spaces(env.observation_space, env.action_space)
@@ -204,14 +195,16 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         self.kl_weight = kl_weight
         self.reward_decoder_weight = reward_decoder_weight
         self.state_kl_weight = state_kl_weight
-        self.task_batch_size = int(task_batch_size)
-        self.context_batch_size = int(context_batch_size)
-        self.context_capacity = int(context_capacity)
-        self.context_update = context_update
-        self.episodes_per_task = int(episodes_per_task)
         self.meta_tau = meta_tau
         self.meta_tasks_per_blend = int(meta_tasks_per_blend)
-        self.train_tasks = train_tasks_of(self.env, require=use_task_inference)
+        self._set_meta_arguments(
+            episodes_per_task,
+            context_update,
+            task_batch_size,
+            context_batch_size,
+            context_capacity,
+            require_tasks=use_task_inference,
+        )
         if _init_setup_model:
             self._setup_model()
 
@@ -223,15 +216,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
             raise ValueError(f"DTSInfer needs a Box action space, got {action_space}")
 
     def _setup_model(self) -> None:
-        if self.train_tasks is not None:  # after load() they come back from JSON, with lists for tuples
-            self.train_tasks = [canonical_task(task) for task in self.train_tasks]
-        self.replay_buffer_class = MultiTaskReplayBuffer
-        self.replay_buffer_kwargs = {
-            **self.replay_buffer_kwargs,
-            "tasks": self.train_tasks,
-            "context_capacity": self.context_capacity,
-            "seed": self.seed,
-        }
+        self.replay_buffer_kwargs = self._meta_replay_buffer_kwargs()
         self.policy_kwargs = {
             **self.policy_kwargs,
             "use_task_inference": self.use_task_inference,
@@ -243,13 +228,12 @@ class DTSInfer(MetaRLAlgorithm, TD3):
             n_actions = int(np.prod(self.action_space.shape))
             self.action_noise = NormalActionNoise(np.zeros(n_actions), self.exploration_noise * np.ones(n_actions))
         super()._setup_model()
-        self.task_rng = np.random.default_rng(self.seed)
         self.meta_parameters = (
             MetaParameters(self.meta_networks(), self.meta_tau, self.meta_tasks_per_blend).to(self.device)
             if self.use_meta_prior
             else None
         )
-        self.reset_task_inference(self.n_envs)
+        self._setup_task_inference()
 
     # ----- the interface of MetaRLAlgorithm -------------------------------------------------------------------------
     def meta_networks(self) -> dict[str, nn.Module]:
@@ -269,36 +253,9 @@ class DTSInfer(MetaRLAlgorithm, TD3):
     def _optimizers(self) -> list[th.optim.Optimizer]:
         return [self.actor.optimizer, *self._critic_side_optimizers()]
 
-    def _infer_batch_task_latent(self, task_ids: np.ndarray) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        """Eq. (1): ``z_c ~ q(z_c | c)`` per task from a context batch of its buffer ``B_C``, with the KL and std.
-
-        With ``context_update="step"`` each task's context keeps a uniformly random number (0 to
-        ``context_batch_size``) of its transitions, so the critic learns from the posteriors seen inside an episode.
-        """
-        n_tasks = len(task_ids)
-        if not self.uses_task_inference:
-            empty = th.zeros(n_tasks, 0, device=self.device)
-            return empty, th.zeros((), device=self.device), th.zeros((), device=self.device)
-        context = self.replay_buffer.sample_context(task_ids, self.context_batch_size, self._vec_normalize_env)
-        rows = self.context_rows_from_batch(context)
-        mask = None
-        if self.context_update == "step":
-            sizes = th.randint(0, self.context_batch_size + 1, (n_tasks, 1), device=self.device)
-            mask = (th.arange(self.context_batch_size, device=self.device) < sizes).float()
-        mean, variance = self.policy.task_encoder.posterior(rows, mask)
-        z_c = mean + variance.sqrt() * th.randn_like(mean)
-        return z_c, kl_to_standard_normal(mean, variance).mean(), variance.sqrt().mean()
-
-    @staticmethod
-    def context_rows_from_batch(batch: TaskBatch) -> th.Tensor:
-        """``[s, a, r, s']`` rows of a per-task batch: ``(n_tasks, n, context_dim)``."""
-        return th.cat([batch.observations, batch.actions, batch.rewards.unsqueeze(-1), batch.next_observations], dim=-1)
-
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rate(self._optimizers())
-        n_tasks = min(self.task_batch_size, batch_size)
-        per_task = batch_size // n_tasks
         sums = {
             key: th.zeros((), device=self.device)
             for key in ("critic", "actor", "task_kl", "z_c_std", "reward_decoder", "vae_kl", "vae_recon")
@@ -306,12 +263,11 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         n_actor_updates = 0
         for _ in range(gradient_steps):
             self._n_updates += 1
-            task_ids = self.replay_buffer.sample_tasks(n_tasks)
-            batch = self.replay_buffer.sample_task_batch(task_ids, per_task, self._vec_normalize_env)
+            task_ids, per_task, batch = self.sample_meta_batch(batch_size)
             obs, actions, next_obs = (field.flatten(0, 1) for field in batch[:3])
             rewards, dones = batch.rewards.reshape(-1, 1), batch.dones.reshape(-1, 1)
 
-            z_c, task_kl, z_c_std = self._infer_batch_task_latent(task_ids)
+            z_c, task_kl, z_c_std = self.infer_batch_task_latent(task_ids)
             z_c = z_c.repeat_interleave(per_task, dim=0)
             vae_loss, z_s, next_z_s = self._state_inference(obs, next_obs, sums)
             decision = self._decision_input(obs, z_s, z_c)
@@ -420,23 +376,8 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         )
 
     # ----- save / load ---------------------------------------------------------------------------------------------
-    def _excluded_save_params(self) -> list[str]:
-        return [
-            *super()._excluded_save_params(),
-            "meta_parameters",
-            "task_rng",
-            "online_posterior",
-            "_latent_noise",
-            "_episode_mean",
-            "_episode_variance",
-        ]
-
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, tensors = super()._get_torch_save_params()
-        if self.policy.task_encoder is not None:
-            state_dicts.append("policy.task_encoder.optimizer")
         if self.policy.state_vae is not None:
             state_dicts.append("policy.state_vae.optimizer")
-        if self.meta_parameters is not None:
-            state_dicts.append("meta_parameters")
         return state_dicts, tensors

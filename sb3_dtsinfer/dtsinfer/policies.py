@@ -14,7 +14,8 @@ from torch import nn
 from torch.nn import functional as F
 
 from sb3_dtsinfer.common.critics import BatchedCritic
-from sb3_dtsinfer.common.task_encoder import TaskEncoder, kl_to_standard_normal
+from sb3_dtsinfer.common.policies import TaskLatentPolicyMixin, context_dim_of
+from sb3_dtsinfer.common.task_encoder import kl_to_standard_normal
 
 #: Smallest variance of ``q(z_s | s)``.
 MIN_STATE_VARIANCE = 1e-6
@@ -61,7 +62,7 @@ class StateVAE(nn.Module):
         return kl_to_standard_normal(mean, variance).mean(), reconstruction, z_s
 
 
-class DTSInferPolicy(TD3Policy):
+class DTSInferPolicy(TaskLatentPolicyMixin, TD3Policy):
     """TD3 policy whose actor, twin critics and their targets act on ``[s, z_s, z_c]``.
 
     Holds the task inference network (Encoder1, :class:`~sb3_dtsinfer.common.task_encoder.TaskEncoder`) and the state
@@ -151,11 +152,6 @@ class DTSInferPolicy(TD3Policy):
     def decision_dim(self) -> int:
         return self.obs_dim + self.z_s_dim + self.z_c_dim
 
-    @property
-    def context_dim(self) -> int:
-        """Size of one context transition ``(s, a, r, s')``."""
-        return 2 * self.obs_dim + self.action_dim + 1
-
     def make_features_extractor(self) -> FlattenExtractor:
         """The decision networks' features: the concatenation ``[s, z_s, z_c]`` built by :meth:`decision_input`."""
         return FlattenExtractor(self.decision_space)
@@ -181,24 +177,14 @@ class DTSInferPolicy(TD3Policy):
 
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
-        self.task_encoder: TaskEncoder | None = None
+        context_dim = context_dim_of(self.observation_space, self.action_space)
+        self.build_task_encoder(lr_schedule, context_dim, self.task_encoder_arch, self.reward_decoder_arch)
         self.state_vae: StateVAE | None = None
-        if self.use_task_inference:
-            self.task_encoder = TaskEncoder(
-                self.context_dim,
-                self.task_latent_dim,
-                self.task_encoder_arch,
-                reward_decoder_arch=self.reward_decoder_arch,
-            ).to(self.device)
-            self.task_encoder.optimizer = self.optimizer_class(
-                self.task_encoder.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
-            )
         if self.use_state_inference:
             self.state_vae = StateVAE(self.obs_dim, self.state_latent_dim, self.state_vae_arch).to(self.device)
             self.state_vae.optimizer = self.optimizer_class(
                 self.state_vae.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
             )
-        self.task_latent = th.zeros(1, self.z_c_dim, device=self.device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -215,15 +201,6 @@ class DTSInferPolicy(TD3Policy):
             layer_norm=self.layer_norm,
         )
         return data
-
-    def set_task_latent(self, z_c: th.Tensor | np.ndarray) -> None:
-        """Set the ``z_c`` that :meth:`predict` acts on: one row for all observations, or one per observation."""
-        z_c = th.as_tensor(z_c, dtype=th.float32, device=self.device).reshape(-1, self.z_c_dim)
-        self.task_latent = z_c
-
-    def reset_task_latent(self) -> None:
-        """Act on the prior mean (zeros) again."""
-        self.task_latent = th.zeros(1, self.z_c_dim, device=self.device)
 
     def decision_input(self, obs: th.Tensor, z_c: th.Tensor, deterministic: bool = False) -> th.Tensor:
         """``[s, z_s, z_c]`` with ``z_s`` from Encoder2 (its mean when ``deterministic``), no gradient into Encoder2.
@@ -242,11 +219,7 @@ class DTSInferPolicy(TD3Policy):
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         obs = observation.float()
-        if self.use_task_inference and self.task_latent.shape[0] not in (1, obs.shape[0]):
-            raise ValueError(
-                f"The task latent has {self.task_latent.shape[0]} rows but predict() got {obs.shape[0]} observations"
-            )
-        return self.actor(self.decision_input(obs, self.task_latent, deterministic))
+        return self.actor(self.decision_input(obs, self.acting_task_latent(obs.shape[0]), deterministic))
 
     def set_training_mode(self, mode: bool) -> None:
         if mode == self.training:

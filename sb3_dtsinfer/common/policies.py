@@ -1,0 +1,73 @@
+"""The policy side of task inference, shared by the policies of DTS-Infer (TD3) and PEARL (SAC).
+
+:class:`TaskLatentPolicyMixin` builds the task inference network (Encoder1, with its own optimizer) and holds the
+``z_c`` that ``predict()`` acts on: the prior mean (zeros) until the algorithm sets a posterior.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.type_aliases import Schedule
+
+from sb3_dtsinfer.common.task_encoder import TaskEncoder
+
+
+def context_dim_of(observation_space: spaces.Box, action_space: spaces.Box) -> int:
+    """Size of one context transition ``(s, a, r, s')``."""
+    return 2 * int(observation_space.shape[0]) + int(np.prod(action_space.shape)) + 1
+
+
+class TaskLatentPolicyMixin:
+    """Encoder1 and the acting ``z_c`` of a policy whose networks take ``[..., z_c]`` (put before the SB3 policy).
+
+    The policy sets :attr:`z_c_dim` (0 without task inference) before calling :meth:`build_task_encoder`.
+    """
+
+    device: th.device
+    optimizer_class: type[th.optim.Optimizer]
+    optimizer_kwargs: dict
+    z_c_dim: int
+    task_encoder: TaskEncoder | None
+    task_latent: th.Tensor
+
+    def build_task_encoder(
+        self,
+        lr_schedule: Schedule,
+        context_dim: int,
+        net_arch: list[int],
+        reward_decoder_arch: list[int] | None = None,
+    ) -> None:
+        """Build Encoder1 with its optimizer when :attr:`z_c_dim` > 0, and set the acting ``z_c`` to the prior mean.
+
+        :param lr_schedule: learning rate schedule
+        :param context_dim: size of one context transition
+        :param net_arch: hidden layers of Encoder1
+        :param reward_decoder_arch: hidden layers of an auxiliary reward decoder (``None``: none)
+        """
+        self.task_encoder = None
+        if self.z_c_dim > 0:
+            self.task_encoder = TaskEncoder(
+                context_dim, self.z_c_dim, net_arch, reward_decoder_arch=reward_decoder_arch
+            ).to(self.device)
+            self.task_encoder.optimizer = self.optimizer_class(
+                self.task_encoder.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+            )
+        self.reset_task_latent()
+
+    def set_task_latent(self, z_c: th.Tensor | np.ndarray) -> None:
+        """Set the ``z_c`` that ``predict()`` acts on: one row for all observations, or one per observation."""
+        self.task_latent = th.as_tensor(z_c, dtype=th.float32, device=self.device).reshape(-1, self.z_c_dim)
+
+    def reset_task_latent(self) -> None:
+        """Act on the prior mean (zeros) again."""
+        self.task_latent = th.zeros(1, self.z_c_dim, device=self.device)
+
+    def acting_task_latent(self, n_observations: int) -> th.Tensor:
+        """The acting ``z_c``, one row per observation (``ValueError`` when the row counts do not fit)."""
+        if self.task_latent.shape[0] not in (1, n_observations):
+            raise ValueError(
+                f"The task latent has {self.task_latent.shape[0]} rows but predict() got {n_observations} observations"
+            )
+        return self.task_latent.expand(n_observations, -1)
