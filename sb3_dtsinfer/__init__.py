@@ -1,18 +1,21 @@
-"""sb3-dtsinfer: DTS-Infer (meta-RL under task and state uncertainty) for Stable-Baselines3."""
+"""sb3-dtsinfer: DTS-Infer (meta-RL under task and state uncertainty) and PEARL for Stable-Baselines3."""
 
 from sb3_dtsinfer import envs  # (registers the multi-task environments with gymnasium)
 from sb3_dtsinfer.common.adaptation import AdaptationResult, MetaEvalCallback, evaluate_adaptation
 from sb3_dtsinfer.common.meta import MetaParameters, MetaTaskCallback
 from sb3_dtsinfer.dtsinfer import DTSInfer, DTSInferPolicy
+from sb3_dtsinfer.pearl import PEARL, PEARLPolicy
 from sb3_dtsinfer.version import __version__
 
 __all__ = [
+    "PEARL",
     "AdaptationResult",
     "DTSInfer",
     "DTSInferPolicy",
     "MetaEvalCallback",
     "MetaParameters",
     "MetaTaskCallback",
+    "PEARLPolicy",
     "__version__",
     "envs",
     "evaluate_adaptation",

@@ -5,6 +5,7 @@ from __future__ import annotations
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_dtsinfer.dtsinfer import DTSInfer
+from sb3_dtsinfer.pearl import PEARL
 
 #: ``--algo`` name -> algorithm class (the evaluate, plot and Zoo commands load and train these).
-ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"dtsinfer": DTSInfer}
+ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"dtsinfer": DTSInfer, "pearl": PEARL}

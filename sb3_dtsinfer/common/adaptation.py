@@ -11,6 +11,7 @@ keeps its hidden state through the trial, which is its adaptation.
 
 from __future__ import annotations
 
+import importlib
 import os
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -188,6 +189,14 @@ def task_readout_r2(latents: np.ndarray, task_arrays: np.ndarray, n_neighbors: i
     return float(1.0 - residual / total)
 
 
+def class_by_name(dotted_name: str) -> type:
+    """The class ``package.module.Class`` named by ``dotted_name``."""
+    module_name, _, class_name = dotted_name.rpartition(".")
+    if not module_name:
+        raise ValueError(f"Expected a dotted class name such as sb3_dtsinfer.envs.RL2Wrapper, got {dotted_name!r}")
+    return getattr(importlib.import_module(module_name), class_name)
+
+
 class MetaEvalCallback(BaseCallback):
     """Meta-test evaluation during training, in the manner of SB3's ``EvalCallback``.
 
@@ -199,6 +208,8 @@ class MetaEvalCallback(BaseCallback):
     ``callback:`` entry with an env id as ``eval_env``.
 
     :param eval_env: an env, a VecEnv or an env id with the task API (``test_tasks``)
+    :param env_wrapper: with an env id: the dotted name of a wrapper class to put around it (for RL^2:
+        ``sb3_dtsinfer.envs.RL2Wrapper``, as the Zoo's ``env_wrapper``)
     :param eval_freq: evaluate every this many calls (env steps per sub-env); ``<= 0``: never
     :param n_episodes: adaptation episodes per task
     :param n_tasks: the first ``n_tasks`` test tasks (``None``: all)
@@ -212,6 +223,7 @@ class MetaEvalCallback(BaseCallback):
     def __init__(
         self,
         eval_env: gym.Env | VecEnv | str,
+        env_wrapper: str | None = None,
         eval_freq: int = 10_000,
         n_episodes: int = 3,
         n_tasks: int | None = None,
@@ -222,7 +234,13 @@ class MetaEvalCallback(BaseCallback):
         verbose: int = 1,
     ) -> None:
         super().__init__(verbose)
-        self.eval_env = as_vec_env(gym.make(eval_env) if isinstance(eval_env, str) else eval_env)
+        if isinstance(eval_env, str):
+            eval_env = gym.make(eval_env)
+            if env_wrapper is not None:
+                eval_env = class_by_name(env_wrapper)(eval_env)
+        elif env_wrapper is not None:
+            raise ValueError("env_wrapper applies to an env id only: wrap the env yourself")
+        self.eval_env = as_vec_env(eval_env)
         if n_episodes < 1:
             raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
         self.tasks = [dict(task) for task in self.eval_env.get_attr("test_tasks", indices=[0])[0][:n_tasks]]
