@@ -208,7 +208,7 @@ class PEARL(MetaRLAlgorithm, SAC):
                 polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
             sums["critic"] += critic_loss.detach()
             sums["actor"] += actor_loss.detach()
-            sums["ent_coef"] += ent_coef
+            sums["ent_coef"] += ent_coef.squeeze()
             sums["task_kl"] += task_kl.detach()
             sums["z_std"] += z_std.detach()
         self._n_updates += gradient_steps
