@@ -75,6 +75,7 @@ def test_continue_training_from_a_saved_zip(tmp_path) -> None:
 
 
 TINY = ["learning_starts:100", "batch_size:32", "policy_kwargs:dict(net_arch=[32, 32])"]
+LSTM = "policy_kwargs:dict(net_arch=[32], lstm_hidden_size=8)"
 
 
 def test_enjoy_adapts_then_shows_a_held_out_task_headless(tmp_path, capsys) -> None:
@@ -122,3 +123,22 @@ def test_ablations_from_the_command_line(flag: str, missing: str | None, tmp_pat
         assert model.meta_parameters is None
     else:
         assert getattr(model.policy, missing) is None
+
+
+@pytest.mark.parametrize(
+    ("algo", "params"),
+    [
+        ("pearl", [*TINY, "context_batch_size:8"]),
+        ("ppo_lstm", ["n_envs:1", "n_steps:64", "batch_size:64", LSTM]),
+    ],
+)
+def test_baselines_train_and_enjoy_through_the_zoo(algo: str, params: list[str], tmp_path, capsys) -> None:
+    argv = ["--algo", algo, "--env", "MultiTaskPointNav-v0", "-f", str(tmp_path)]
+    main([*argv, "-n", "600", "--seed", "0", "-params", *params])
+    model = rl_zoo3.utils.ALGOS[algo].load(tmp_path / algo / "MultiTaskPointNav-v0_1" / "MultiTaskPointNav-v0.zip")
+    assert model.num_timesteps >= 600
+    capsys.readouterr()
+    enjoy([*argv, "--no-render", "-n", "600", "--adapt-episodes", "1"])
+    output = capsys.readouterr().out
+    assert "Episode Reward" in output
+    assert ("Adaptation returns by episode" in output) == (algo == "pearl"), "RL^2 adapts through its hidden state"
