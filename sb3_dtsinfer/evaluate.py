@@ -54,10 +54,11 @@ def evaluate_under_noise(
     seed: int = 0,
     n_tasks: int | None = None,
     env_kwargs: dict[str, Any] | None = None,
+    env_wrapper: Callable[[gym.Env], gym.Env] | None = None,
 ) -> dict[str, AdaptationResult]:
     """:func:`evaluate_adaptation` of ``model`` on the test tasks of ``env_id`` under each noise setting.
 
-    :param model: a loaded meta-RL model
+    :param model: a loaded meta-RL model (or a baseline, see :func:`~sb3_dtsinfer.evaluate_adaptation`)
     :param env_id: a registered multi-task env id
     :param noises: noise settings (names of :data:`NOISE_MODELS`)
     :param n_episodes: adaptation episodes per task
@@ -66,11 +67,14 @@ def evaluate_under_noise(
     :param seed: seed of the env resets and of the noise
     :param n_tasks: evaluate the first ``n_tasks`` test tasks (``None``: all)
     :param env_kwargs: extra ``gym.make`` keyword arguments
+    :param env_wrapper: a wrapper put around the noisy env (e.g. :class:`~sb3_dtsinfer.envs.RL2Wrapper` for RL^2)
     :return: one :class:`AdaptationResult` per noise setting
     """
     results = {}
     for noise in noises:
         env = noise_wrapper(noise, std, p)(gym.make(env_id, **(env_kwargs or {})))
+        if env_wrapper is not None:
+            env = env_wrapper(env)
         env.reset(seed=seed)
         tasks = env.unwrapped.test_tasks[:n_tasks]
         results[noise] = evaluate_adaptation(model, env, n_episodes=n_episodes, tasks=tasks)

@@ -3,7 +3,8 @@
 - :func:`plot_adaptation`: return against the number of adaptation episodes, one line per model (Fig. 7 left);
 - :func:`plot_learning_curves`: learning curves from SB3/Zoo monitor logs or ``evaluations.npz`` files, mean and a
   shaded band (one standard deviation) over seeds (Figs. 6, 8, 9);
-- :func:`plot_trajectories`: paths of the 2-D navigation agent toward held-out goals after adapting (Fig. 7 right).
+- :func:`plot_trajectories`: paths of the 2-D navigation agent toward held-out goals after adapting (Fig. 7 right);
+- :func:`plot_noise_bars`: return under each sensor-noise model, grouped bars per model (Fig. 9).
 """
 
 from __future__ import annotations
@@ -184,4 +185,32 @@ def plot_trajectories(paths: Sequence[np.ndarray], goals: Sequence[Sequence[floa
     axes.set_aspect("equal")
     axes.set_title("navigation after adaptation (stars: goals)")
     axes.legend(loc="lower right")
+    return _save(figure, path)
+
+
+def plot_noise_bars(
+    returns: Mapping[str, Mapping[str, Sequence[float]]], path: str | Path, ylabel: str = "return"
+) -> Path:
+    """Grouped bars: for each model the mean return under each noise setting, with error bars over seeds.
+
+    :param returns: model label -> noise setting -> one value per seed
+    :param path: the PNG to write
+    :param ylabel: the y axis label
+    :return: ``path``
+    """
+    if not returns:
+        raise ValueError("plot_noise_bars needs at least one model")
+    noises = list(next(iter(returns.values())))
+    plt = _pyplot()
+    figure, axes = plt.subplots(figsize=(max(5.0, 1.5 * len(returns) * len(noises) / 2), 3.8))
+    width = 0.8 / len(noises)
+    positions = np.arange(len(returns))
+    for offset, noise in enumerate(noises):
+        values = [np.asarray(by_noise[noise], dtype=np.float64) for by_noise in returns.values()]
+        means = [value.mean() for value in values]
+        errors = [value.std() if len(value) > 1 else 0.0 for value in values]
+        axes.bar(positions + (offset - (len(noises) - 1) / 2) * width, means, width, yerr=errors, label=noise)
+    axes.set_xticks(positions, list(returns))
+    axes.set_ylabel(ylabel)
+    axes.legend(title="noise")
     return _save(figure, path)

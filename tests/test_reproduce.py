@@ -1,0 +1,76 @@
+"""The reproduction command: a smoke run end to end, resume, the planned runs, the report's tables, Ray."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from sb3_dtsinfer.reproduce import (
+    BUDGET_STEPS,
+    POINT,
+    RunSpec,
+    main,
+    mean_and_ci,
+    plan_runs,
+    run_hyperparameters,
+)
+
+SMOKE = ["--experiment", "navigation", "--budget", "smoke", "--seeds", "1", "--algos", "dtsinfer", "td3"]
+
+
+def test_smoke_run_writes_results_report_and_plots_then_resumes(tmp_path, capsys) -> None:
+    results = main([*SMOKE, "--out", str(tmp_path)])
+    assert [r["spec"]["algo"] for r in results] == ["dtsinfer", "td3"]
+    rows = list(csv.DictReader((tmp_path / "results.csv").open()))
+    assert [(row["algo"], row["env"], row["seed"], row["steps"]) for row in rows] == [
+        ("dtsinfer", POINT, "0", "1200"),
+        ("td3", POINT, "0", "1200"),
+    ]
+    for row in rows:
+        assert float(row["return_ep3"]) < 0 and float(row["wall_seconds"]) > 0
+        assert {"gaussian_ep3", "stride_ep3", "dropout_ep3"} <= set(row)
+    report = (tmp_path / "report.md").read_text()
+    assert "## navigation (budget smoke: PointNav 1,200 steps; 1 seed)" in report
+    assert "| dtsinfer |" in report and "| td3 |" in report
+    for name in ("learning", "adaptation", "noise"):
+        assert (tmp_path / f"{name}_PointNav.png").read_bytes()[:4] == b"\x89PNG"
+    run = tmp_path / "runs" / "dtsinfer" / POINT / "seed0"
+    assert np.load(run / "evaluations.npz")["results"].shape[1:] == (3, 3), "5 evaluations of 3 tasks x 3 episodes"
+    assert (run / "train.log").stat().st_size > 0
+    stamp = (run / "result.json").stat().st_mtime_ns
+    capsys.readouterr()
+    again = main([*SMOKE, "--out", str(tmp_path)])
+    assert "2 of 2 runs already finished; running 0" in capsys.readouterr().out
+    assert (run / "result.json").stat().st_mtime_ns == stamp and again == results
+
+
+def test_runs_on_a_local_ray_instance(tmp_path) -> None:
+    pytest.importorskip("ray")
+    results = main([*SMOKE[:-1], "--out", str(tmp_path), "--ray", "local", "--workers", "2"])
+    assert len(results) == 1 and (tmp_path / "runs" / "dtsinfer" / POINT / "seed0" / "result.json").is_file()
+    assert json.loads((tmp_path / "runs" / "dtsinfer" / POINT / "seed0" / "result.json").read_text())["steps"] == 1200
+
+
+def test_plans_and_hyperparameters(tmp_path) -> None:
+    runs = plan_runs(["comparison", "noise"], "small", 2, None, None)
+    assert len(runs) == 4 * 3 * 2, "noise runs are comparison runs: each once"
+    assert plan_runs(["ablation"], "small", 1, ["td3"], None) == [RunSpec("td3", "MultiTaskCheetahVel-v0", 0, "small")]
+    entry, steps = run_hyperparameters(RunSpec("dtsinfer_no_zc", "MultiTaskCheetahVel-v0", 0, "small"), tmp_path)
+    assert steps == BUDGET_STEPS["small"]["MultiTaskCheetahVel-v0"] == 100_000 and entry["use_task_inference"] is False
+    callback = entry["callback"][0]["sb3_dtsinfer.MetaEvalCallback"]
+    assert callback["eval_freq"] == 20_000 and callback["log_path"] == str(tmp_path)
+    entry, steps = run_hyperparameters(RunSpec("rl2", POINT, 0, "paper"), tmp_path)
+    assert steps == 50_000 and entry["env_wrapper"] == "sb3_dtsinfer.envs.RL2Wrapper"
+    with pytest.raises(SystemExit):
+        main(["--experiment", "ablation", "--envs", POINT, "--out", str(tmp_path)])
+
+
+def test_mean_and_bootstrap_interval() -> None:
+    assert mean_and_ci([-3.0]) == "-3.00 (1 seed)" and mean_and_ci([]) == "not run"
+    text = mean_and_ci([1.0, 2.0, 3.0, 4.0])
+    mean, interval = text.split(" [")
+    low, high = (float(v) for v in interval.rstrip("]").split(", "))
+    assert float(mean) == 2.5 and 1.0 <= low < 2.5 < high <= 4.0
