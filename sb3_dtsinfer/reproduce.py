@@ -213,11 +213,19 @@ def load_result(out: Path, spec: RunSpec) -> dict[str, Any] | None:
     return json.loads(path.read_text()) if path.is_file() else None
 
 
-def run_all(specs: Sequence[RunSpec], out: Path, workers: int, ray_address: str | None) -> list[dict[str, Any]]:
-    """Run the specs not finished yet (skipping the others), with a progress bar; return every result."""
+def run_all(
+    specs: Sequence[RunSpec], out: Path, workers: int, ray_address: str | None, report_only: bool = False
+) -> list[dict[str, Any]]:
+    """Run the specs not finished yet (skipping the others), with a progress bar; return the finished results.
+
+    :param report_only: run nothing, return the results of the runs already finished
+    """
     results = {spec: load_result(out, spec) for spec in specs}
     pending = [spec for spec, result in results.items() if result is None]
-    print(f"{len(specs) - len(pending)} of {len(specs)} runs already finished; running {len(pending)}")
+    finished = len(specs) - len(pending)
+    if report_only:
+        pending = []
+    print(f"{finished} of {len(specs)} runs already finished; running {len(pending)}")
     with Progress() as progress:
         bar = progress.add_task("runs", total=len(pending))
         for result in _execute(pending, out, workers, ray_address):
@@ -229,7 +237,7 @@ def run_all(specs: Sequence[RunSpec], out: Path, workers: int, ray_address: str 
                 f"{np.round(result['returns']['none'], 1).tolist()} ({result['wall_seconds']:.0f} s)"
             )
             progress.advance(bar)
-    return [results[spec] for spec in specs]
+    return [results[spec] for spec in specs if results[spec] is not None]
 
 
 def _execute(specs: Sequence[RunSpec], out: Path, workers: int, ray_address: str | None) -> Iterable[dict[str, Any]]:
@@ -446,6 +454,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--out", type=Path, required=True, help="output folder (finished runs in it are kept)")
     parser.add_argument("--workers", type=int, default=1, help="runs at a time (processes, or CPUs of --ray local)")
     parser.add_argument("--ray", default=None, metavar="ADDRESS", help="run on Ray: 'auto', an address or 'local'")
+    parser.add_argument("--report-only", action="store_true", help="run nothing: report the finished runs")
     args = parser.parse_args(argv)
     if args.seeds < 1 or args.workers < 1:
         parser.error("--seeds and --workers must be >= 1")
@@ -461,7 +470,9 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     if not specs:
         raise SystemExit("No run matches these experiments, --algos and --envs")
     args.out.mkdir(parents=True, exist_ok=True)
-    results = run_all(specs, args.out, args.workers, args.ray)
+    results = run_all(specs, args.out, args.workers, args.ray, args.report_only)
+    if not results:
+        raise SystemExit(f"No finished run in {args.out} to report")
     write_results_csv(results, args.out / "results.csv")
     write_plots(results, args.out)
     report = write_report(results, args.experiment, args.out)

@@ -74,3 +74,13 @@ def test_mean_and_bootstrap_interval() -> None:
     mean, interval = text.split(" [")
     low, high = (float(v) for v in interval.rstrip("]").split(", "))
     assert float(mean) == 2.5 and 1.0 <= low < 2.5 < high <= 4.0
+
+
+def test_report_only_reports_the_finished_runs(tmp_path, capsys) -> None:
+    main([*SMOKE[:-1], "--out", str(tmp_path)])
+    results = main([*SMOKE, "rl2", "--out", str(tmp_path), "--report-only"])
+    assert [r["spec"]["algo"] for r in results] == ["dtsinfer"], "td3 and rl2 were not run"
+    assert "1 of 3 runs already finished; running 0" in capsys.readouterr().out
+    assert "| td3 |" not in (tmp_path / "report.md").read_text()
+    with pytest.raises(SystemExit, match="No finished run"):
+        main([*SMOKE, "--out", str(tmp_path / "empty"), "--report-only"])
