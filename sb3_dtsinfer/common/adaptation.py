@@ -24,7 +24,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_dtsinfer.common.task_inference import MetaRLAlgorithm, as_vec_env
+from sb3_dtsinfer.common.task_inference import MetaRLAlgorithm, as_vec_env, set_tasks
 from sb3_dtsinfer.envs.base import Task
 from sb3_dtsinfer.envs.wrappers import TRIAL_EPISODE_DONE
 
@@ -95,9 +95,7 @@ class EpisodicAgent:
         :return: ``(env.num_envs, n_episodes)`` episode returns
         """
         n_envs = env.num_envs
-        for env_index, task in enumerate(tasks):
-            if task is not None:
-                env.env_method("set_task", task, indices=[env_index])
+        set_tasks(env, tasks)
         returns = np.zeros((n_envs, n_episodes))
         finished = np.zeros(n_envs, dtype=np.int64)
         obs = env.reset()

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from typing import Any
+from typing import Any, TypeVar
 
 import gymnasium as gym
 import numpy as np
@@ -32,6 +32,9 @@ from sb3_dtsinfer.common.task_encoder import OnlinePosterior, kl_to_standard_nor
 from sb3_dtsinfer.envs.base import Task, canonical_task
 
 CONTEXT_UPDATES = ("episode", "step")
+#: What ``learn()`` runs without an argument: the paper's budget.
+DEFAULT_TOTAL_TIMESTEPS = 1_000_000
+SelfMetaRLAlgorithm = TypeVar("SelfMetaRLAlgorithm", bound="MetaRLAlgorithm")
 #: Model attributes that are rebuilt, not saved: the meta-parameters go in the torch state, the rest is transient.
 TRANSIENT_META_STATE = (
     "meta_parameters",
@@ -46,6 +49,13 @@ TRANSIENT_META_STATE = (
 def as_vec_env(env: gym.Env | VecEnv) -> VecEnv:
     """``env`` itself if it is a VecEnv, else ``env`` in a one-env ``DummyVecEnv``."""
     return env if isinstance(env, VecEnv) else DummyVecEnv([lambda: env])
+
+
+def set_tasks(env: VecEnv, tasks: Sequence[Task | None]) -> None:
+    """Schedule ``tasks[i]`` on sub-env ``i`` (effective at its next reset; ``None`` keeps its task)."""
+    for env_index, task in enumerate(tasks):
+        if task is not None:
+            env.env_method("set_task", task, indices=[env_index])
 
 
 def train_tasks_of(env: VecEnv | None, require: bool) -> list[Task] | None:
@@ -176,9 +186,29 @@ class MetaRLAlgorithm:
         """Copy the online networks into their targets (after loading meta-parameters)."""
         raise NotImplementedError
 
-    def learn(self, total_timesteps: int, callback: MaybeCallback = None, **kwargs: Any) -> Any:
-        """SB3's ``learn`` with the :class:`MetaTaskCallback` attached in front of the user's callbacks."""
-        return super().learn(total_timesteps, callback=self._with_meta_callback(callback), **kwargs)  # type: ignore[misc]
+    def learn(
+        self: SelfMetaRLAlgorithm,
+        total_timesteps: int = DEFAULT_TOTAL_TIMESTEPS,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str | None = None,
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfMetaRLAlgorithm:
+        """Train for ``total_timesteps`` env steps (default: the paper's 1M); see SB3's ``learn``.
+
+        The task schedule (:class:`MetaTaskCallback`: task switching, meta-blending) is attached in front of
+        ``callback``. Each call starts every env on a fresh random training task (running episodes are cut short),
+        with the posterior at the prior. ``tb_log_name`` defaults to the class name.
+        """
+        return super().learn(  # type: ignore[misc]
+            total_timesteps,
+            callback=self._with_meta_callback(callback),
+            log_interval=log_interval,
+            tb_log_name=type(self).__name__ if tb_log_name is None else tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
 
     def _with_meta_callback(self, callback: MaybeCallback) -> CallbackList:
         if callback is None:
@@ -381,9 +411,7 @@ class MetaRLAlgorithm:
         :return: ``(env.num_envs, n_episodes)`` episode returns
         """
         n_envs = env.num_envs
-        for env_index, task in enumerate(tasks):
-            if task is not None:
-                env.env_method("set_task", task, indices=[env_index])
+        set_tasks(env, tasks)
         self.reset_task_inference(n_envs)
         returns = np.zeros((n_envs, n_episodes))
         for episode in range(n_episodes):

@@ -10,7 +10,7 @@ from gymnasium import spaces
 from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.td3 import TD3
 from torch import nn
@@ -20,9 +20,6 @@ from sb3_dtsinfer.common.buffers import MultiTaskReplayBuffer
 from sb3_dtsinfer.common.meta import MetaParameters, check_blend_arguments
 from sb3_dtsinfer.common.task_inference import MetaRLAlgorithm
 from sb3_dtsinfer.dtsinfer.policies import DTSInferPolicy, MlpPolicy
-
-#: What ``learn()`` runs without an argument: the paper's budget.
-DEFAULT_TOTAL_TIMESTEPS = 1_000_000
 
 
 class DTSInfer(MetaRLAlgorithm, TD3):
@@ -351,29 +348,6 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         if self.policy.state_vae is not None:
             self.logger.record("train/vae_kl", values["vae_kl"] / gradient_steps)
             self.logger.record("train/vae_reconstruction", values["vae_recon"] / gradient_steps)
-
-    def learn(
-        self,
-        total_timesteps: int = DEFAULT_TOTAL_TIMESTEPS,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str = "DTSInfer",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> DTSInfer:
-        """Train for ``total_timesteps`` env steps (default: the paper's 1M); see SB3's ``learn``.
-
-        The task-switching / meta-blending callback is attached automatically, before ``callback``. Each call starts
-        every env on a fresh random training task (running episodes are cut short), with the posterior at the prior.
-        """
-        return super().learn(
-            total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
 
     # ----- save / load ---------------------------------------------------------------------------------------------
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

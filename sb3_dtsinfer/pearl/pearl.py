@@ -14,7 +14,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.sac import SAC
 from torch import nn
@@ -23,9 +23,6 @@ from torch.nn import functional as F
 from sb3_dtsinfer.common.buffers import MultiTaskReplayBuffer, TaskBatch
 from sb3_dtsinfer.common.task_inference import MetaRLAlgorithm
 from sb3_dtsinfer.pearl.policies import MlpPolicy, PEARLPolicy
-
-#: What ``learn()`` runs without an argument: the budget of the DTS-Infer paper's comparison.
-DEFAULT_TOTAL_TIMESTEPS = 1_000_000
 
 
 class PEARL(MetaRLAlgorithm, SAC):
@@ -273,22 +270,3 @@ class PEARL(MetaRLAlgorithm, SAC):
         self.logger.record("train/ent_coef", values["ent_coef"])
         self.logger.record("train/task_kl", values["task_kl"])
         self.logger.record("train/z_c_posterior_std", values["z_std"])
-
-    def learn(
-        self,
-        total_timesteps: int = DEFAULT_TOTAL_TIMESTEPS,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str = "PEARL",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> PEARL:
-        """Train for ``total_timesteps`` env steps (SB3 learn); the task schedule runs before ``callback``."""
-        return super().learn(
-            total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
