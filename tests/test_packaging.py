@@ -32,7 +32,9 @@ def test_wheel_maps_envs_into_the_package(tmp_path: Path) -> None:
     assert "sb3_dtsinfer/envs/__init__.py" in names
     assert "sb3_dtsinfer/envs/wrappers.py" in names
     assert not [name for name in names if name.startswith("envs/")], "a generic top-level 'envs' must not ship"
-    assert "sb3_dtsinfer/zoo_configs/dtsinfer.yml" in names, "the Zoo hyperparameters ship with the package"
+    for config in ("dtsinfer", "pearl", "td3", "rl2"):
+        assert f"sb3_dtsinfer/zoo_configs/{config}.yml" in names, "the Zoo hyperparameters ship with the package"
+    assert "sb3_dtsinfer/pearl/pearl.py" in names and "sb3_dtsinfer/reproduce.py" in names
     assert not [name for name in names if name.startswith("zoo_configs/")]
 
     target = tmp_path / "site"
