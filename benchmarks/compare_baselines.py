@@ -28,6 +28,7 @@ import torch as th
 import yaml
 
 from sb3_dtsinfer.common.adaptation import class_by_name, evaluate_adaptation
+from sb3_dtsinfer.reproduce import latest_zoo_run
 from sb3_dtsinfer.train import main as zoo_train
 from sb3_dtsinfer.zoo import default_config, register_with_zoo
 
@@ -42,8 +43,7 @@ def train_and_evaluate(name: str, env_id: str, steps: int, seed: int, eval_tasks
     start = time.perf_counter()
     zoo_train(["--algo", algo, "--env", env_id, "-n", str(steps), "-f", str(folder), "--seed", str(seed)])
     train_seconds = time.perf_counter() - start
-    runs = sorted((folder / algo).glob(f"{env_id}_*"), key=lambda path: int(path.name.rsplit("_", 1)[1]))
-    model = rl_zoo3.utils.ALGOS[algo].load(runs[-1] / f"{env_id}.zip", device="cpu")
+    model = rl_zoo3.utils.ALGOS[algo].load(latest_zoo_run(folder / algo, env_id) / f"{env_id}.zip", device="cpu")
     entry = yaml.safe_load(default_config(algo).read_text())[env_id]
     env = gym.make(env_id)
     if "env_wrapper" in entry:

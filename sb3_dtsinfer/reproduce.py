@@ -180,7 +180,7 @@ def execute_run(spec: RunSpec, work_dir: str) -> dict[str, Any]:
         start = time.perf_counter()
         zoo_train([*argv, "--seed", str(spec.seed), "-conf", str(config)])
         wall_seconds = time.perf_counter() - start
-    model_path = next((folder / "logs" / zoo_algo).glob(f"{spec.env}_*")) / f"{spec.env}.zip"
+    model_path = latest_zoo_run(folder / "logs" / zoo_algo, spec.env) / f"{spec.env}.zip"
     model = rl_zoo3.utils.ALGOS[zoo_algo].load(model_path, device="cpu")
     wrapper = class_by_name(entry["env_wrapper"]) if "env_wrapper" in entry else None
     n_tasks = next(iter(entry["callback"][0].values())).get("n_tasks")
@@ -196,6 +196,14 @@ def execute_run(spec: RunSpec, work_dir: str) -> dict[str, Any]:
         "n_tasks": len(results["none"].tasks),
         "curve": {"timesteps": curve["timesteps"].tolist(), "results": curve["results"].tolist()},
     }
+
+
+def latest_zoo_run(folder: Path, env_id: str) -> Path:
+    """The Zoo's newest run folder ``<env_id>_<n>`` in ``folder`` (an interrupted earlier attempt has a lower n)."""
+    runs = list(folder.glob(f"{env_id}_*"))
+    if not runs:
+        raise FileNotFoundError(f"No Zoo run of {env_id} in {folder}")
+    return max(runs, key=lambda run: int(run.name.rsplit("_", 1)[1]))
 
 
 def save_result(out: Path, result: dict[str, Any]) -> None:

@@ -12,6 +12,7 @@ from sb3_dtsinfer.reproduce import (
     BUDGET_STEPS,
     POINT,
     RunSpec,
+    latest_zoo_run,
     main,
     mean_and_ci,
     plan_runs,
@@ -84,3 +85,11 @@ def test_report_only_reports_the_finished_runs(tmp_path, capsys) -> None:
     assert "| td3 |" not in (tmp_path / "report.md").read_text()
     with pytest.raises(SystemExit, match="No finished run"):
         main([*SMOKE, "--out", str(tmp_path / "empty"), "--report-only"])
+
+
+def test_latest_zoo_run_skips_an_interrupted_attempt(tmp_path) -> None:
+    for number in (1, 2, 10):
+        (tmp_path / f"{POINT}_{number}").mkdir()
+    assert latest_zoo_run(tmp_path, POINT).name == f"{POINT}_10"
+    with pytest.raises(FileNotFoundError):
+        latest_zoo_run(tmp_path, "MultiTaskAntGoal-v0")
