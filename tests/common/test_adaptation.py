@@ -143,6 +143,19 @@ def test_recurrent_baseline_keeps_its_state_through_an_rl2_trial(monkeypatch) ->
     assert len(set(np.round(result.returns[:, 0], 3))) == 2, "each row ran its own task"
 
 
+def test_rl2_on_a_vec_env_and_after_save_load(tmp_path) -> None:
+    make = lambda: RL2Wrapper(gym.make(POINT), trial_episodes=2)  # noqa: E731
+    model = RecurrentPPO("MlpLstmPolicy", make_vec_env(make, n_envs=2), n_steps=32, batch_size=32, seed=0)
+    model.learn(64)
+    model.save(tmp_path / "rl2.zip")
+    loaded = RecurrentPPO.load(tmp_path / "rl2.zip")
+    tasks = gym.make(POINT).unwrapped.test_tasks[:3]
+    vec_result = evaluate_adaptation(loaded, make_vec_env(make, n_envs=2), n_episodes=2, tasks=tasks)
+    single = evaluate_adaptation(model, make(), n_episodes=2, tasks=tasks)
+    assert vec_result.returns.shape == (3, 2)
+    np.testing.assert_allclose(vec_result.returns, single.returns, rtol=1e-5, err_msg="same policy, same tasks")
+
+
 def test_plain_baseline_runs_episodes_unchanged_and_matches_a_manual_rollout(monkeypatch) -> None:
     model = TD3("MlpPolicy", RandomTrainTask(gym.make(POINT)), policy_kwargs={"net_arch": [16]}, seed=0)
     starts: list[bool] = []
