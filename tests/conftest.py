@@ -1,4 +1,4 @@
-"""Shared fixtures: tiny DTSInfer models on PointNav."""
+"""Shared fixtures: tiny DTSInfer and PEARL models on PointNav."""
 
 from __future__ import annotations
 
@@ -36,3 +36,10 @@ def _one_torch_thread() -> None:
 def tiny_kwargs() -> Callable[..., dict[str, Any]]:
     """``tiny_kwargs(**overrides)``: keyword arguments of a small, fast DTSInfer for PointNav."""
     return _tiny_kwargs
+
+
+@pytest.fixture
+def tiny_pearl_kwargs() -> Callable[..., dict[str, Any]]:
+    """``tiny_pearl_kwargs(**overrides)``: the same for PEARL (its policy has no state VAE)."""
+    policy = {key: value for key, value in TINY_POLICY.items() if key != "state_vae_arch"}
+    return lambda **overrides: _tiny_kwargs(**{"policy_kwargs": policy, **overrides})

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -19,21 +18,6 @@ from sb3_dtsinfer.evaluate import main as evaluate_main
 from sb3_dtsinfer.plot import main as plot_main
 
 POINT = "MultiTaskPointNav-v0"
-
-
-def tiny(**overrides: Any) -> dict[str, Any]:
-    """A small, fast PEARL for PointNav."""
-    kwargs: dict[str, Any] = {
-        "learning_starts": 100,
-        "batch_size": 32,
-        "task_batch_size": 4,
-        "context_batch_size": 8,
-        "buffer_size": 20_000,
-        "seed": 0,
-        "device": "cpu",
-        "policy_kwargs": {"net_arch": [32, 32], "task_encoder_arch": [32], "task_latent_dim": 3},
-    }
-    return {**kwargs, **overrides}
 
 
 def test_defaults_follow_the_pearl_reference() -> None:
@@ -54,14 +38,16 @@ def test_defaults_follow_the_pearl_reference() -> None:
         ({"context_batch_size": 0}, "context_batch_size"),
     ],
 )
-def test_invalid_arguments(kwargs: dict, message: str) -> None:
+def test_invalid_arguments(kwargs: dict, message: str, tiny_pearl_kwargs) -> None:
     with pytest.raises(ValueError, match=message):
-        PEARL(POINT, **tiny(**kwargs))
+        PEARL(POINT, **tiny_pearl_kwargs(**kwargs))
 
 
-def test_a_visit_collects_prior_then_posterior_then_rl_only_episodes() -> None:
+def test_a_visit_collects_prior_then_posterior_then_rl_only_episodes(tiny_pearl_kwargs) -> None:
     """One task visit: 1 prior-z + 1 posterior-z episode into both buffers, then 1 extra episode into the RL one."""
-    model = PEARL(POINT, **tiny(prior_episodes=1, posterior_episodes=1, extra_rl_episodes=1, buffer_size=200_000))
+    model = PEARL(
+        POINT, **tiny_pearl_kwargs(prior_episodes=1, posterior_episodes=1, extra_rl_episodes=1, buffer_size=200_000)
+    )
     variances: list[float] = []
 
     class RecordActingPosterior(BaseCallback):
@@ -80,8 +66,8 @@ def test_a_visit_collects_prior_then_posterior_then_rl_only_episodes() -> None:
     assert variances[0] == 1.0 and variances[1] < 0.5 and variances[2] < variances[1]
 
 
-def test_the_encoder_buffer_is_cleared_before_a_task_s_new_visit() -> None:
-    model = PEARL(POINT, **tiny(prior_episodes=1, extra_rl_episodes=0))
+def test_the_encoder_buffer_is_cleared_before_a_task_s_new_visit(tiny_pearl_kwargs) -> None:
+    model = PEARL(POINT, **tiny_pearl_kwargs(prior_episodes=1, extra_rl_episodes=0))
     model.learn(200)
     task = int(np.flatnonzero(model.replay_buffer.context.sizes)[0])
     model.replay_buffer.context.sizes[:] = 0
@@ -95,8 +81,8 @@ def test_the_encoder_buffer_is_cleared_before_a_task_s_new_visit() -> None:
     assert model.replay_buffer.context.sizes[task] == 0
 
 
-def test_only_critic_gradients_and_the_kl_reach_the_encoder() -> None:
-    model = PEARL(POINT, **tiny(kl_weight=0.0))
+def test_only_critic_gradients_and_the_kl_reach_the_encoder(tiny_pearl_kwargs) -> None:
+    model = PEARL(POINT, **tiny_pearl_kwargs(kl_weight=0.0))
     model.learn(300)
     task_ids, per_task, batch = model.sample_meta_batch(32)
     z_c, _, _ = model.infer_batch_task_latent(task_ids)
@@ -113,19 +99,19 @@ def test_only_critic_gradients_and_the_kl_reach_the_encoder() -> None:
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in encoder.parameters()), "the critic loss does"
 
 
-def test_training_logs(tmp_path: Path) -> None:
-    model = PEARL(POINT, **tiny(ent_coef="auto"))
+def test_training_logs(tmp_path: Path, tiny_pearl_kwargs) -> None:
+    model = PEARL(POINT, **tiny_pearl_kwargs(ent_coef="auto"))
     model.set_logger(configure(str(tmp_path), ["csv"]))
     model.learn(400, log_interval=1)
     header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
     for key in ("critic_loss", "actor_loss", "ent_coef", "task_kl", "z_c_posterior_std"):
         assert f"train/{key}" in header
-    assert float(model.log_ent_coef.exp()) != 1.0, "a learned entropy coefficient moves"
+    assert float(model.log_ent_coef.detach().exp()) != 1.0, "a learned entropy coefficient moves"
 
 
-def test_learns_on_point_nav() -> None:
+def test_learns_on_point_nav(tiny_pearl_kwargs) -> None:
     """A short run: PEARL's training machinery improves on its untrained policy on held-out goals."""
-    model = PEARL(POINT, **tiny(learning_starts=400, batch_size=64, policy_kwargs={"net_arch": [64, 64]}))
+    model = PEARL(POINT, **tiny_pearl_kwargs(learning_starts=400, batch_size=64, policy_kwargs={"net_arch": [64, 64]}))
     env = gym.make(POINT)
     tasks = env.unwrapped.test_tasks[:8]
     before = evaluate_adaptation(model, env, n_episodes=1, tasks=tasks).returns.mean()
@@ -134,9 +120,9 @@ def test_learns_on_point_nav() -> None:
     assert after.mean.max() > max(before, -150.0)
 
 
-def test_adapt_vec_env_and_save_load_exact(tmp_path: Path) -> None:
+def test_adapt_vec_env_and_save_load_exact(tmp_path: Path, tiny_pearl_kwargs) -> None:
     env = make_vec_env(POINT, n_envs=2, seed=0)
-    model = PEARL("MlpPolicy", env, **tiny())
+    model = PEARL("MlpPolicy", env, **tiny_pearl_kwargs())
     model.learn(600)
     model.save(tmp_path / "pearl.zip")
     loaded = PEARL.load(tmp_path / "pearl.zip", env=gym.make(POINT), device="cpu")
@@ -163,10 +149,10 @@ def test_adapts_on_point_nav_with_the_zoo_settings() -> None:
     assert result.mean[2] > result.mean[0]
 
 
-def test_evaluation_tools_take_pearl_as_dtsinfer(tmp_path: Path) -> None:
+def test_evaluation_tools_take_pearl_as_dtsinfer(tmp_path: Path, tiny_pearl_kwargs) -> None:
     """The evaluate command, the trajectory plot and MetaEvalCallback run PEARL on the same code path."""
     callback = MetaEvalCallback(POINT, eval_freq=300, n_episodes=2, n_tasks=4, log_path=str(tmp_path), verbose=0)
-    PEARL(POINT, **tiny()).learn(300, callback=callback).save(tmp_path / "pearl.zip")
+    PEARL(POINT, **tiny_pearl_kwargs()).learn(300, callback=callback).save(tmp_path / "pearl.zip")
     assert np.load(tmp_path / "evaluations.npz")["results"].shape == (1, 4, 2)
     model = ["--model", str(tmp_path / "pearl.zip"), "--algo", "pearl"]
     results = evaluate_main([*model, "--env", POINT, "--n-episodes", "2", "--n-tasks", "2", "--noise", "gaussian"])
