@@ -48,12 +48,15 @@ def plot_adaptation(
     results: Mapping[str, AdaptationResult | np.ndarray],
     path: str | Path,
     references: Mapping[str, float] | None = None,
+    symlog_linthresh: float | None = None,
 ) -> Path:
     """Mean return (band: std over tasks) against the adaptation episode, one line per model.
 
     :param results: label -> :class:`AdaptationResult` or a ``(n_tasks, n_episodes)`` array of returns
     :param path: the PNG to write
     :param references: label -> a reference return (an oracle's, a task-blind policy's), drawn as dashed lines
+    :param symlog_linthresh: a symmetric-log y axis, linear within this distance of 0 (``None``: linear), so that
+        one run that diverged does not flatten the others
     :return: ``path``
     """
     if not results:
@@ -74,8 +77,15 @@ def plot_adaptation(
     axes.set_xlabel("adaptation episode (trajectories collected on the task)")
     axes.set_ylabel("return")
     axes.set_xticks(np.arange(1, n_episodes + 1))
+    _set_y_scale(axes, symlog_linthresh)
     axes.legend()
     return _save(figure, path)
+
+
+def _set_y_scale(axes: Any, symlog_linthresh: float | None) -> None:
+    if symlog_linthresh is not None:
+        axes.set_yscale("symlog", linthresh=symlog_linthresh)
+        axes.set_ylabel(f"{axes.get_ylabel()} (symmetric log beyond +-{symlog_linthresh:.3g})")
 
 
 def learning_curve(source: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -97,7 +107,11 @@ def learning_curve(source: str | Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def plot_learning_curves(
-    runs: Mapping[str, Sequence[str | Path]], path: str | Path, n_points: int = 100, smooth: int = 1
+    runs: Mapping[str, Sequence[str | Path]],
+    path: str | Path,
+    n_points: int = 100,
+    smooth: int = 1,
+    symlog_linthresh: float | None = None,
 ) -> Path:
     """Learning curves, one per label: mean over its seeds (runs) and a band of one standard deviation.
 
@@ -107,6 +121,7 @@ def plot_learning_curves(
     :param path: the PNG to write
     :param n_points: points of the common grid
     :param smooth: moving-average window applied to each run first (``1``: none)
+    :param symlog_linthresh: a symmetric-log y axis, linear within this distance of 0 (``None``: linear)
     :return: ``path``
     """
     if not runs:
@@ -125,6 +140,7 @@ def plot_learning_curves(
         axes.fill_between(grid, mean - std, mean + std, alpha=0.2)
     axes.set_xlabel("timesteps")
     axes.set_ylabel("return")
+    _set_y_scale(axes, symlog_linthresh)
     axes.legend()
     return _save(figure, path)
 

@@ -405,6 +405,16 @@ def experiment_results(
     )
 
 
+def outlier_linthresh(values: Sequence[np.ndarray], factor: float = 20.0) -> float | None:
+    """A symmetric-log threshold (the median magnitude) when some value is ``factor`` times beyond it, else ``None``.
+
+    One run that diverged (a point running away scores -10^4) would otherwise flatten every other curve.
+    """
+    magnitudes = np.abs(np.concatenate([np.ravel(value) for value in values]))
+    typical = float(np.median(magnitudes))
+    return typical if typical > 0 and magnitudes.max() > factor * typical else None
+
+
 def write_plots(results: Sequence[dict[str, Any]], out: Path) -> list[Path]:
     """Per env: learning curves (seed bands) and adaptation curves; per env with noise results: noise bars."""
     from sb3_dtsinfer.plots import plot_adaptation, plot_learning_curves, plot_noise_bars
@@ -417,9 +427,10 @@ def write_plots(results: Sequence[dict[str, Any]], out: Path) -> list[Path]:
             algo: [out / RunSpec(**r["spec"]).folder / "evaluations.npz" for r in runs if r["spec"]["algo"] == algo]
             for algo in algos
         }
-        paths.append(plot_learning_curves(curves, out / f"learning_{short_name(env)}.png"))
         by_seed = {algo: np.array([r["returns"]["none"] for r in runs if r["spec"]["algo"] == algo]) for algo in algos}
-        paths.append(plot_adaptation(by_seed, out / f"adaptation_{short_name(env)}.png"))
+        linthresh = outlier_linthresh([np.ravel(r["curve"]["results"]) for r in runs] + list(by_seed.values()))
+        paths.append(plot_learning_curves(curves, out / f"learning_{short_name(env)}.png", symlog_linthresh=linthresh))
+        paths.append(plot_adaptation(by_seed, out / f"adaptation_{short_name(env)}.png", symlog_linthresh=linthresh))
         noise = {algo: {n: returns_of(runs, algo, env, n) for n in NOISES} for algo in algos}
         paths.append(plot_noise_bars(noise, out / f"noise_{short_name(env)}.png", ylabel="return, last episode"))
     return paths

@@ -17,6 +17,7 @@ from sb3_dtsinfer.plots import (
     navigation_paths,
     plot_adaptation,
     plot_learning_curves,
+    plot_noise_bars,
     plot_trajectories,
 )
 
@@ -82,3 +83,15 @@ def test_command_line(tiny_kwargs, tmp_path) -> None:
     assert parse_run("a=x,y") == ("a", ["x", "y"])
     with pytest.raises(Exception, match="LABEL=SRC"):
         parse_run("no-label")
+
+
+def test_noise_bars_and_a_symmetric_log_axis(tmp_path) -> None:
+    returns = {
+        "dtsinfer": {"none": [-70.0, -80.0], "dropout": [-150.0, -140.0]},
+        "td3": {"none": [-170.0], "dropout": [-190.0]},
+    }
+    assert _is_png(plot_noise_bars(returns, tmp_path / "noise.png"))
+    with pytest.raises(ValueError, match="at least one model"):
+        plot_noise_bars({}, tmp_path / "none.png")
+    diverged = {"ok": np.array([[-200.0, -80.0]]), "ran away": np.array([[-17000.0, -17500.0]])}
+    assert _is_png(plot_adaptation(diverged, tmp_path / "adaptation.png", symlog_linthresh=150.0))

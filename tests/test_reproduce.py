@@ -15,6 +15,7 @@ from sb3_dtsinfer.reproduce import (
     latest_zoo_run,
     main,
     mean_and_ci,
+    outlier_linthresh,
     plan_runs,
     run_hyperparameters,
 )
@@ -93,3 +94,8 @@ def test_latest_zoo_run_skips_an_interrupted_attempt(tmp_path) -> None:
     assert latest_zoo_run(tmp_path, POINT).name == f"{POINT}_10"
     with pytest.raises(FileNotFoundError):
         latest_zoo_run(tmp_path, "MultiTaskAntGoal-v0")
+
+
+def test_a_symmetric_log_axis_only_when_a_run_diverged() -> None:
+    assert outlier_linthresh([np.array([-200.0, -80.0, -150.0])]) is None
+    assert outlier_linthresh([np.array([-200.0, -80.0, -150.0]), np.array([-17000.0])]) == 175.0
