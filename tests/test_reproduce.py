@@ -24,7 +24,7 @@ SMOKE = ["--experiment", "navigation", "--budget", "smoke", "--seeds", "1", "--a
 
 
 def test_smoke_run_writes_results_report_and_plots_then_resumes(tmp_path, capsys) -> None:
-    results = main([*SMOKE, "--out", str(tmp_path)])
+    results = main([*SMOKE, "--out", str(tmp_path), "--workers", "2"])  # two runs side by side
     assert [r["spec"]["algo"] for r in results] == ["dtsinfer", "td3"]
     rows = list(csv.DictReader((tmp_path / "results.csv").open()))
     assert [(row["algo"], row["env"], row["seed"], row["steps"]) for row in rows] == [
