@@ -101,6 +101,13 @@ class MetaRLAlgorithm:
     context_capacity: int
 
     # ----- set-up --------------------------------------------------------------------------------------------------
+    @classmethod
+    def _policy_and_env(cls, policy: Any, env: Any) -> tuple[Any, Any]:
+        """``(policy, env)``, with ``Algo("EnvId-v0")`` read as ``Algo("MlpPolicy", "EnvId-v0")``."""
+        if env is None and isinstance(policy, str) and policy not in cls.policy_aliases:  # type: ignore[attr-defined]
+            return "MlpPolicy", policy
+        return policy, env
+
     def _check_meta_arguments(
         self,
         episodes_per_task: int,

@@ -132,8 +132,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        if env is None and isinstance(policy, str) and policy not in self.policy_aliases:
-            policy, env = "MlpPolicy", policy  # DTSInfer("MultiTaskCheetahVel-v0")
+        policy, env = self._policy_and_env(policy, env)  # DTSInfer("MultiTaskCheetahVel-v0") works too
         if n_steps != 1:
             raise ValueError(f"DTSInfer does not support n-step returns: n_steps must be 1, got {n_steps}")
         if replay_buffer_class not in (None, MultiTaskReplayBuffer):

@@ -105,8 +105,7 @@ class PEARL(MetaRLAlgorithm, SAC):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        if env is None and isinstance(policy, str) and policy not in self.policy_aliases:
-            policy, env = "MlpPolicy", policy  # PEARL("MultiTaskCheetahVel-v0")
+        policy, env = self._policy_and_env(policy, env)  # PEARL("MultiTaskCheetahVel-v0") works too
         if reward_scale <= 0 or kl_weight < 0:
             raise ValueError(f"reward_scale must be > 0 and kl_weight >= 0, got {reward_scale} and {kl_weight}")
         episodes = {"prior": prior_episodes, "posterior": posterior_episodes, "extra_rl": extra_rl_episodes}
