@@ -34,7 +34,7 @@ from torch.nn import functional as F
 
 import sb3_dtsinfer  # noqa: F401  (registers the envs)
 from sb3_dtsinfer import DTSInfer
-from sb3_dtsinfer.common.adaptation import task_readout_r2
+from sb3_dtsinfer.common.evaluation import task_readout_r2
 
 #: Steps of a PointNav episode.
 EPISODE_LENGTH = 200
@@ -64,7 +64,7 @@ def direction_alignment(model: DTSInfer, latents: th.Tensor, goals: th.Tensor) -
     critic_cosines, actor_cosines = [], []
     with th.no_grad():
         for latent, goal in zip(latents, goals, strict=True):
-            decision = model.policy.decision_input(PROBE_POSITIONS, latent[None], deterministic=True)
+            decision = model.policy.acting_input(PROBE_POSITIONS, latent[None], deterministic=True)
             q_values = th.stack(
                 [model.critic.q1_forward(decision, action.expand(len(decision), -1))[:, 0] for action in PROBE_ACTIONS],
                 dim=-1,

@@ -10,9 +10,9 @@ Usage::
     python benchmarks/pointnav_curves.py --variant short_warmup # learning_starts=1000 instead of 10000
     python benchmarks/pointnav_curves.py --variant episodes_per_task_1   # and reward_decoder (see VARIANTS)
 
-Every ``--eval-every`` steps it runs :func:`~sb3_dtsinfer.common.adaptation.evaluate_adaptation` (3 episodes from the
+Every ``--eval-every`` steps it runs :func:`~sb3_dtsinfer.common.evaluation.evaluate_adaptation` (3 episodes from the
 prior on the first ``--eval-tasks`` held-out goals) and the read-out R^2 of the goal from ``z_c``
-(:func:`~sb3_dtsinfer.common.adaptation.task_readout_r2`; files written before it became a nearest-neighbour
+(:func:`~sb3_dtsinfer.common.evaluation.task_readout_r2`; files written before it became a nearest-neighbour
 read-out hold the linear one). Writes ``benchmarks/results/pointnav_<variant>_seed<seed>.json`` with the resolved
 settings; ``--plot`` draws every JSON found there into ``benchmarks/results/pointnav_curves.png``.
 ``results/earlier_defaults/`` holds the runs made before layer norm went off by default and ``context_update``,
@@ -34,7 +34,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_dtsinfer import DTSInfer
-from sb3_dtsinfer.common.adaptation import evaluate_adaptation, task_readout_r2
+from sb3_dtsinfer.common.evaluation import evaluate_adaptation, task_readout_r2
 
 RESULTS = Path(__file__).with_name("results")
 ENV_ID = "MultiTaskPointNav-v0"
@@ -91,7 +91,7 @@ class CurveRecorder(BaseCallback):
         result = evaluate_adaptation(self.model, self.eval_env, n_episodes=3, tasks=self.eval_tasks)
         goals = np.array([task["goal"] for task in self.eval_tasks])
         r2 = task_readout_r2(result.latents[0], goals) if result.latents.shape[-1] else None
-        self.model.update_acting_latent()  # evaluation reset the policy's z_c; restore the training one
+        self.model.refresh_acting_latent()  # evaluation reset the policy's z_c; restore the training one
         return {"step": self.num_timesteps, "adaptation_mean": result.mean.tolist(), "readout_r2": r2}
 
 

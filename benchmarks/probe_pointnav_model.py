@@ -6,7 +6,7 @@ For each model, on the env's 20 test goals:
 
 - ``adaptation_sampled`` / ``adaptation_mean``: :func:`~sb3_dtsinfer.evaluate_adaptation` returns by episode (3
   episodes from the prior), acting on posterior samples (PEARL) or on the posterior mean;
-- ``goal_r2``: :func:`~sb3_dtsinfer.common.adaptation.task_readout_r2` of the final posterior means (mean acting);
+- ``goal_r2``: :func:`~sb3_dtsinfer.common.evaluation.task_readout_r2` of the final posterior means (mean acting);
 - ``critic_cos`` / ``actor_cos`` / ``critic_cos_prior_z``: the direction probe of ``encoder_signal.py`` with those
   posteriors (cosine between the direction to the goal and the critic's best action / the actor's action);
 - ``random_context_return`` / ``random_context_goal_r2``: acting deterministically for one episode on the posterior
@@ -30,7 +30,7 @@ from encoder_signal import direction_alignment, random_action_posteriors
 
 import sb3_dtsinfer  # noqa: F401  (registers the envs)
 from sb3_dtsinfer import DTSInfer, evaluate_adaptation
-from sb3_dtsinfer.common.adaptation import task_readout_r2
+from sb3_dtsinfer.common.evaluation import task_readout_r2
 
 ENV_ID = "MultiTaskPointNav-v0"
 

@@ -1,9 +1,10 @@
 """sb3-dtsinfer: DTS-Infer (meta-RL under task and state uncertainty) and PEARL for Stable-Baselines3."""
 
 from sb3_dtsinfer import envs  # (registers the multi-task environments with gymnasium)
-from sb3_dtsinfer.common.adaptation import AdaptationResult, MetaEvalCallback, evaluate_adaptation
-from sb3_dtsinfer.common.meta import MetaParameters, MetaTaskCallback
-from sb3_dtsinfer.dtsinfer import DTSInfer, DTSInferPolicy
+from sb3_dtsinfer.common.evaluation import AdaptationResult, MetaEvalCallback, evaluate_adaptation
+from sb3_dtsinfer.common.posterior import TaskPosterior
+from sb3_dtsinfer.common.schedule import MetaTaskCallback, TaskSchedule
+from sb3_dtsinfer.dtsinfer import DTSInfer, DTSInferPolicy, MetaParameters
 from sb3_dtsinfer.pearl import PEARL, PEARLPolicy
 from sb3_dtsinfer.version import __version__
 
@@ -16,6 +17,8 @@ __all__ = [
     "MetaParameters",
     "MetaTaskCallback",
     "PEARLPolicy",
+    "TaskPosterior",
+    "TaskSchedule",
     "__version__",
     "envs",
     "evaluate_adaptation",

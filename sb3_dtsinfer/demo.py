@@ -21,7 +21,7 @@ import torch as th
 from rich.console import Console
 from rich.table import Table
 
-from sb3_dtsinfer.common.adaptation import evaluate_adaptation, task_readout_r2
+from sb3_dtsinfer.common.evaluation import evaluate_adaptation, task_readout_r2
 from sb3_dtsinfer.dtsinfer import DTSInfer
 from sb3_dtsinfer.envs import ENV_IDS
 from sb3_dtsinfer.plots import navigation_paths, plot_adaptation, plot_trajectories

@@ -4,7 +4,7 @@ Every Zoo flag works as in ``python -m rl_zoo3.enjoy`` (``--algo``, ``--env``, `
 ``--no-render``, ``--load-best``, ``--deterministic``, ...). Two flags are added:
 
 - ``--adapt-episodes N`` (default 2): after loading, the agent runs ``N`` episodes on the task with
-  :meth:`~sb3_dtsinfer.common.task_inference.MetaRLAlgorithm.adapt` (from the prior, every transition kept as
+  :meth:`~sb3_dtsinfer.common.base_class.MetaRLAlgorithm.adapt` (from the prior, every transition kept as
   context, deterministic actions on posterior samples as in the evaluation protocol); the shown episodes then act on
   the posterior of all of them. ``0`` shows the agent acting on the prior.
 - ``--test-task I`` (default 0): show the ``I``-th held-out task of the env; ``-1`` keeps the env's own task.
@@ -28,7 +28,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_dtsinfer.registry import ALGORITHMS
-from sb3_dtsinfer.zoo import register_with_zoo
+from sb3_dtsinfer.zoo import register_with_zoo, zoo_argv
 
 #: Load-time overrides for showing an agent: no memory for a replay buffer that is never filled.
 SMALL_BUFFER = {"buffer_size": 1, "context_capacity": 1}
@@ -107,16 +107,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     """Run the Zoo's ``enjoy`` on ``argv`` (default: the command line), adapting this package's algorithms first."""
     register_with_zoo()
     own, zoo_arguments = parse_own_flags(sys.argv[1:] if argv is None else argv)
-    saved_argv = sys.argv
-    sys.argv = [saved_argv[0], *zoo_arguments]
-    try:
+    with zoo_argv(zoo_arguments):
         if own.algo in ALGORITHMS:
             with adapting_enjoy(own.algo, own.adapt_episodes, own.test_task):
                 rl_zoo3.enjoy.enjoy()
         else:
             rl_zoo3.enjoy.enjoy()
-    finally:
-        sys.argv = saved_argv
 
 
 if __name__ == "__main__":

@@ -23,11 +23,11 @@ from rich.console import Console
 from rich.table import Table
 from stable_baselines3.common.utils import set_random_seed
 
-from sb3_dtsinfer.common.adaptation import AdaptationResult, evaluate_adaptation
+from sb3_dtsinfer.common.evaluation import AdaptationResult, evaluate_adaptation
 from sb3_dtsinfer.envs import GaussianObservationNoise, ObservationDropout, RandomStrideObservationNoise
 from sb3_dtsinfer.registry import ALGORITHMS
 
-#: The noise settings of ``--noise`` (``all`` runs every one of them).
+#: The noise settings of ``--noise`` (``all`` runs every one of them, as :mod:`sb3_dtsinfer.reproduce` does).
 NOISE_MODELS = ("none", "gaussian", "stride", "dropout")
 
 

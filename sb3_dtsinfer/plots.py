@@ -19,7 +19,7 @@ import numpy as np
 from stable_baselines3.common.monitor import load_results
 from stable_baselines3.common.results_plotter import X_TIMESTEPS, ts2xy
 
-from sb3_dtsinfer.common.adaptation import AdaptationResult
+from sb3_dtsinfer.common.evaluation import AdaptationResult
 from sb3_dtsinfer.envs.base import Task
 
 

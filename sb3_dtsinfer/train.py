@@ -13,19 +13,14 @@ from collections.abc import Sequence
 
 from rl_zoo3.train import train as zoo_train
 
-from sb3_dtsinfer.zoo import register_with_zoo, with_default_config
+from sb3_dtsinfer.zoo import register_with_zoo, with_default_config, zoo_argv
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Run the Zoo's ``train`` on ``argv`` (default: the command line)."""
     register_with_zoo()
-    arguments = with_default_config(sys.argv[1:] if argv is None else argv)
-    saved_argv = sys.argv
-    sys.argv = [saved_argv[0], *arguments]
-    try:
+    with zoo_argv(with_default_config(sys.argv[1:] if argv is None else argv)):
         zoo_train()
-    finally:
-        sys.argv = saved_argv
 
 
 if __name__ == "__main__":

@@ -3,7 +3,9 @@ hyperparameter files as defaults."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import sys
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -87,3 +89,18 @@ def with_default_config(argv: Sequence[str]) -> list[str]:
     if algo not in PACKAGED_CONFIGS or (algo not in ALGORITHMS and env_id not in ENV_IDS):
         return argv
     return [*argv, "-conf", str(default_config(algo))]
+
+
+@contextmanager
+def zoo_argv(arguments: Sequence[str]) -> Iterator[None]:
+    """Inside, ``sys.argv`` is the program name followed by ``arguments`` (the Zoo's ``train`` and ``enjoy`` parse
+    ``sys.argv``); the command line is put back on leaving, also after an error.
+
+    :param arguments: the Zoo's command-line arguments, without the program name
+    """
+    saved_argv = sys.argv
+    sys.argv = [saved_argv[0], *arguments]
+    try:
+        yield
+    finally:
+        sys.argv = saved_argv

@@ -30,7 +30,7 @@ def test_all_noise_settings_side_by_side(tiny_kwargs, tmp_path, capsys) -> None:
     rows = list(csv.DictReader(out.with_suffix(".csv").open()))
     assert len(rows) == 4 * 2 and {row["noise"] for row in rows} == set(results)
     again = main([*argv, "--noise", "none"])
-    np.testing.assert_array_equal(again["none"].returns, results["none"].returns), "seeded: reproducible"
+    np.testing.assert_array_equal(again["none"].returns, results["none"].returns, err_msg="seeded: reproducible")
 
 
 def test_errors(tmp_path) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import subprocess
 import sys
 import zipfile
@@ -34,7 +35,7 @@ def test_wheel_maps_envs_into_the_package(tmp_path: Path) -> None:
     assert not [name for name in names if name.startswith("envs/")], "a generic top-level 'envs' must not ship"
     for config in ("dtsinfer", "pearl", "td3", "rl2"):
         assert f"sb3_dtsinfer/zoo_configs/{config}.yml" in names, "the Zoo hyperparameters ship with the package"
-    assert "sb3_dtsinfer/pearl/pearl.py" in names and "sb3_dtsinfer/reproduce.py" in names
+    assert "sb3_dtsinfer/pearl/pearl.py" in names and "sb3_dtsinfer/reproduce/__init__.py" in names
     assert not [name for name in names if name.startswith("zoo_configs/")]
 
     target = tmp_path / "site"
@@ -50,3 +51,36 @@ def test_wheel_maps_envs_into_the_package(tmp_path: Path) -> None:
         env={"PYTHONPATH": str(target)},
     )
     assert out.stdout.strip().startswith(str(target))
+
+
+def test_the_package_has_no_import_cycle() -> None:
+    """The imports between ``sb3_dtsinfer`` modules (typing-only ones too) form no cycle."""
+    root = Path(__file__).resolve().parents[1]
+    files = {**{path: path.relative_to(root).with_suffix("") for path in (root / "sb3_dtsinfer").rglob("*.py")}}
+    files |= {
+        path: Path("sb3_dtsinfer") / path.relative_to(root).with_suffix("") for path in (root / "envs").glob("*.py")
+    }
+    modules = {".".join(name.parts).removesuffix(".__init__"): path for path, name in files.items()}
+    graph: dict[str, set[str]] = {}
+    for module, path in modules.items():
+        imported: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("sb3_dtsinfer"):
+                imported |= {f"{node.module}.{alias.name}" for alias in node.names} | {node.module}
+            elif isinstance(node, ast.Import):
+                imported |= {alias.name for alias in node.names if alias.name.startswith("sb3_dtsinfer")}
+        parent = module if path.name == "__init__.py" else module.rpartition(".")[0]
+        graph[module] = {name for name in imported if name in modules and name != module and name != parent}
+    state: dict[str, int] = {}
+
+    def visit(module: str, trail: list[str]) -> None:
+        state[module] = 1
+        for target in sorted(graph[module]):
+            assert state.get(target) != 1, f"import cycle: {' -> '.join([*trail, module, target])}"
+            if target not in state:
+                visit(target, [*trail, module])
+        state[module] = 2
+
+    for module in sorted(graph):
+        if module not in state:
+            visit(module, [])

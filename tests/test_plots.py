@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import pytest
+from matplotlib.figure import Figure
 from matplotlib.image import imread
 from stable_baselines3.common.env_util import make_vec_env
 
@@ -85,7 +88,21 @@ def test_command_line(tiny_kwargs, tmp_path) -> None:
         parse_run("no-label")
 
 
-def test_noise_bars_and_a_symmetric_log_axis(tmp_path) -> None:
+@pytest.fixture
+def saved_figures(monkeypatch) -> list[Figure]:
+    """The figures saved while the test runs, in order."""
+    figures: list[Figure] = []
+    savefig = Figure.savefig
+
+    def recording_savefig(figure: Figure, *args: Any, **kwargs: Any) -> None:
+        figures.append(figure)
+        savefig(figure, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", recording_savefig)
+    return figures
+
+
+def test_noise_bars_and_a_symmetric_log_axis(tmp_path, saved_figures) -> None:
     returns = {
         "dtsinfer": {"none": [-70.0, -80.0], "dropout": [-150.0, -140.0]},
         "td3": {"none": [-170.0], "dropout": [-190.0]},
@@ -94,4 +111,22 @@ def test_noise_bars_and_a_symmetric_log_axis(tmp_path) -> None:
     with pytest.raises(ValueError, match="at least one model"):
         plot_noise_bars({}, tmp_path / "none.png")
     diverged = {"ok": np.array([[-200.0, -80.0]]), "ran away": np.array([[-17000.0, -17500.0]])}
+    assert _is_png(plot_adaptation(diverged, tmp_path / "linear.png"))
     assert _is_png(plot_adaptation(diverged, tmp_path / "adaptation.png", symlog_linthresh=150.0))
+    assert _is_png(plot_learning_curves({"x": [_evaluations(tmp_path)]}, tmp_path / "lc.png", symlog_linthresh=150.0))
+    linear, symlog, learning = (figure.axes[0] for figure in saved_figures[-3:])
+    assert linear.get_yscale() == "linear"
+    for axes in (symlog, learning):
+        assert axes.get_yscale() == "symlog" and axes.yaxis.get_transform().linthresh == 150.0
+        assert "symmetric log beyond +-150" in axes.get_ylabel()
+
+
+def _evaluations(folder: Path) -> Path:
+    """Write a ``MetaEvalCallback`` ``evaluations.npz`` (2 evaluations x 2 tasks x 3 episodes), the second diverged.
+
+    :param folder: where to write it
+    :return: its path
+    """
+    path = folder / "evaluations.npz"
+    np.savez(path, timesteps=np.array([1000, 2000]), results=np.array([[[-200.0] * 3] * 2, [[-17000.0] * 3] * 2]))
+    return path

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,8 +13,10 @@ import pytest
 from sb3_dtsinfer.reproduce import (
     BUDGET_STEPS,
     POINT,
+    RunResult,
     RunSpec,
     latest_zoo_run,
+    load_result,
     main,
     mean_and_ci,
     outlier_linthresh,
@@ -23,10 +27,31 @@ from sb3_dtsinfer.reproduce import (
 SMOKE = ["--experiment", "navigation", "--budget", "smoke", "--seeds", "1", "--algos", "dtsinfer", "td3"]
 
 
-def test_smoke_run_writes_results_report_and_plots_then_resumes(tmp_path, capsys) -> None:
-    results = main([*SMOKE, "--out", str(tmp_path), "--workers", "2"])  # two runs side by side
-    assert [r["spec"]["algo"] for r in results] == ["dtsinfer", "td3"]
-    rows = list(csv.DictReader((tmp_path / "results.csv").open()))
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[RunResult]]:
+    """One smoke reproduction (DTSInfer and TD3 on PointNav, two runs side by side), shared by this module's tests.
+
+    :param tmp_path_factory: pytest's temporary folders
+    :return: its output folder (tests that run the command on it again work on a copy) and its results
+    """
+    out = tmp_path_factory.mktemp("smoke")
+    return out, main([*SMOKE, "--out", str(out), "--workers", "2"])
+
+
+def _copy(smoke: tuple[Path, list[RunResult]], tmp_path: Path) -> Path:
+    """A copy of the shared smoke output folder (file times kept), for a test that writes into it.
+
+    :param smoke: the :func:`smoke` fixture
+    :param tmp_path: the test's temporary folder
+    :return: the copy
+    """
+    return Path(shutil.copytree(smoke[0], tmp_path / "out"))
+
+
+def test_smoke_run_writes_results_report_and_plots(smoke) -> None:
+    out, results = smoke
+    assert [r.spec.algo for r in results] == ["dtsinfer", "td3"]
+    rows = list(csv.DictReader((out / "results.csv").open()))
     assert [(row["algo"], row["env"], row["seed"], row["steps"]) for row in rows] == [
         ("dtsinfer", POINT, "0", "1200"),
         ("td3", POINT, "0", "1200"),
@@ -34,26 +59,45 @@ def test_smoke_run_writes_results_report_and_plots_then_resumes(tmp_path, capsys
     for row in rows:
         assert float(row["return_ep3"]) < 0 and float(row["wall_seconds"]) > 0
         assert {"gaussian_ep3", "stride_ep3", "dropout_ep3"} <= set(row)
-    report = (tmp_path / "report.md").read_text()
+    report = (out / "report.md").read_text()
     assert "## navigation (budget smoke: PointNav 1,200 steps; 1 seed)" in report
     assert "| dtsinfer |" in report and "| td3 |" in report
     for name in ("learning", "adaptation", "noise"):
-        assert (tmp_path / f"{name}_PointNav.png").read_bytes()[:4] == b"\x89PNG"
-    run = tmp_path / "runs" / "dtsinfer" / POINT / "seed0"
+        assert (out / f"{name}_PointNav.png").read_bytes()[:4] == b"\x89PNG"
+    run = out / "runs" / "dtsinfer" / POINT / "seed0"
     assert np.load(run / "evaluations.npz")["results"].shape[1:] == (3, 3), "5 evaluations of 3 tasks x 3 episodes"
     assert (run / "train.log").stat().st_size > 0
-    stamp = (run / "result.json").stat().st_mtime_ns
+
+
+def test_result_json_keeps_its_format(smoke) -> None:
+    out, results = smoke
+    saved = json.loads((out / results[0].spec.folder / "result.json").read_text())
+    assert list(saved) == ["spec", "steps", "wall_seconds", "returns", "n_tasks", "curve"]
+    assert saved["spec"] == {"algo": "dtsinfer", "env": POINT, "seed": 0, "budget": "smoke"}
+    assert list(saved["returns"]) == ["none", "gaussian", "stride", "dropout"] and saved["n_tasks"] == 3
+    assert saved["steps"] == 1200 and list(saved["curve"]) == ["timesteps", "results"]
+    assert load_result(out, results[0].spec) == RunResult.from_json(json.dumps(saved)) == results[0]
+
+
+def test_a_finished_run_is_not_run_again(smoke, tmp_path, capsys) -> None:
+    out = _copy(smoke, tmp_path)
+    result_json = out / "runs" / "dtsinfer" / POINT / "seed0" / "result.json"
+    stamp = result_json.stat().st_mtime_ns
     capsys.readouterr()
-    again = main([*SMOKE, "--out", str(tmp_path)])
+    again = main([*SMOKE, "--out", str(out)])
     assert "2 of 2 runs already finished; running 0" in capsys.readouterr().out
-    assert (run / "result.json").stat().st_mtime_ns == stamp and again == results
+    assert result_json.stat().st_mtime_ns == stamp and again == smoke[1]
 
 
-def test_runs_on_a_local_ray_instance(tmp_path) -> None:
+def test_runs_on_a_local_ray_instance(smoke, tmp_path, capsys) -> None:
     pytest.importorskip("ray")
-    results = main([*SMOKE[:-1], "--out", str(tmp_path), "--ray", "local", "--workers", "2"])
-    assert len(results) == 1 and (tmp_path / "runs" / "dtsinfer" / POINT / "seed0" / "result.json").is_file()
-    assert json.loads((tmp_path / "runs" / "dtsinfer" / POINT / "seed0" / "result.json").read_text())["steps"] == 1200
+    out = _copy(smoke, tmp_path)
+    shutil.rmtree(out / "runs" / "td3")
+    capsys.readouterr()
+    results = main([*SMOKE, "--out", str(out), "--ray", "local", "--workers", "2"])
+    assert "1 of 2 runs already finished; running 1" in capsys.readouterr().out
+    assert [r.spec.algo for r in results] == ["dtsinfer", "td3"]
+    assert json.loads((out / "runs" / "td3" / POINT / "seed0" / "result.json").read_text())["steps"] == 1200
 
 
 def test_plans_and_hyperparameters(tmp_path) -> None:
@@ -78,12 +122,13 @@ def test_mean_and_bootstrap_interval() -> None:
     assert float(mean) == 2.5 and 1.0 <= low < 2.5 < high <= 4.0
 
 
-def test_report_only_reports_the_finished_runs(tmp_path, capsys) -> None:
-    main([*SMOKE[:-1], "--out", str(tmp_path)])
-    results = main([*SMOKE, "rl2", "--out", str(tmp_path), "--report-only"])
-    assert [r["spec"]["algo"] for r in results] == ["dtsinfer"], "td3 and rl2 were not run"
-    assert "1 of 3 runs already finished; running 0" in capsys.readouterr().out
-    assert "| td3 |" not in (tmp_path / "report.md").read_text()
+def test_report_only_reports_the_finished_runs(smoke, tmp_path, capsys) -> None:
+    out = _copy(smoke, tmp_path)
+    capsys.readouterr()
+    results = main([*SMOKE, "rl2", "--out", str(out), "--report-only"])
+    assert [r.spec.algo for r in results] == ["dtsinfer", "td3"], "rl2 was not run"
+    assert "2 of 3 runs already finished; running 0" in capsys.readouterr().out
+    assert "| td3 |" in (out / "report.md").read_text() and "| rl2 |" not in (out / "report.md").read_text()
     with pytest.raises(SystemExit, match="No finished run"):
         main([*SMOKE, "--out", str(tmp_path / "empty"), "--report-only"])
 

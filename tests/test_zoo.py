@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import gymnasium as gym
 import numpy as np
 import optuna
@@ -16,7 +18,7 @@ from sb3_dtsinfer.enjoy import adapting_enjoy
 from sb3_dtsinfer.enjoy import main as enjoy
 from sb3_dtsinfer.envs import ENV_IDS
 from sb3_dtsinfer.train import main
-from sb3_dtsinfer.zoo import default_config, register_with_zoo, with_default_config
+from sb3_dtsinfer.zoo import default_config, register_with_zoo, with_default_config, zoo_argv
 
 
 def test_registration_and_default_config() -> None:
@@ -102,12 +104,25 @@ def test_td3_baseline_trains_across_tasks_with_the_packaged_config(tmp_path) -> 
 
 def test_adapting_enjoy_puts_the_env_on_the_chosen_test_task() -> None:
     register_with_zoo()
+    create_test_env = rl_zoo3.enjoy.create_test_env
     with adapting_enjoy("dtsinfer", n_episodes=0, test_task=3) as loader:
+        assert rl_zoo3.enjoy.create_test_env is not create_test_env
         env = rl_zoo3.enjoy.create_test_env("MultiTaskPointNav-v0", n_envs=1, should_render=False, hyperparams={})
         assert rl_zoo3.utils.ALGOS["dtsinfer"] is loader and loader.env is env
     env.reset()
     assert env.get_attr("task")[0] == env.get_attr("test_tasks")[0][3]
-    assert rl_zoo3.enjoy.create_test_env is not None and rl_zoo3.utils.ALGOS["dtsinfer"] is DTSInfer
+    assert rl_zoo3.enjoy.create_test_env is create_test_env, "the Zoo's env factory is put back"
+    assert rl_zoo3.utils.ALGOS["dtsinfer"] is DTSInfer
+
+
+def test_zoo_argv_swaps_the_command_line_and_puts_it_back_after_an_error() -> None:
+    saved = sys.argv
+    with zoo_argv(["--algo", "td3"]):
+        assert sys.argv == [saved[0], "--algo", "td3"]
+    assert sys.argv is saved
+    with pytest.raises(RuntimeError, match="inside"), zoo_argv(["-n", "1"]):
+        raise RuntimeError("inside")
+    assert sys.argv is saved
 
 
 @pytest.mark.parametrize(

@@ -19,6 +19,7 @@ from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
+from sb3_dtsinfer.common.env_utils import check_flat_box
 from sb3_dtsinfer.envs.base import Task
 
 TaskKey = tuple[tuple[str, tuple[float, ...]], ...]
@@ -168,10 +169,9 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         context_capacity: int = 400,
         optimize_memory_usage: bool = False,
         handle_timeout_termination: bool = True,
-        seed: int | None = None,
+        seed: int | np.random.SeedSequence | None = None,
     ) -> None:
-        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
-            raise ValueError(f"MultiTaskReplayBuffer needs a 1-D Box observation space, got {observation_space}")
+        check_flat_box(observation_space, "MultiTaskReplayBuffer")
         if optimize_memory_usage:
             raise ValueError("MultiTaskReplayBuffer does not support optimize_memory_usage=True")
         BaseBuffer.__init__(self, buffer_size, observation_space, action_space, device=device, n_envs=n_envs)

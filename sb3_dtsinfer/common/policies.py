@@ -1,10 +1,13 @@
 """The policy side of task inference, shared by the policies of DTS-Infer (TD3) and PEARL (SAC).
 
-:class:`TaskLatentPolicyMixin` builds the task inference network (Encoder1, with its own optimizer) and holds the
-``z_c`` that ``predict()`` acts on: the prior mean (zeros) until the algorithm sets a posterior.
+:class:`TaskLatentPolicyMixin` builds the task inference network (Encoder1, with its own optimizer), holds the
+``z_c`` that ``predict()`` acts on (a non-persistent buffer, so it follows the policy's device; the prior mean, zeros,
+until the algorithm sets a posterior) and builds the decision networks' input ``[s, (z_s,) z_c]``.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -23,6 +26,7 @@ class TaskLatentPolicyMixin:
     """Encoder1 and the acting ``z_c`` of a policy whose networks take ``[..., z_c]`` (put before the SB3 policy).
 
     The policy sets :attr:`z_c_dim` (0 without task inference) before calling :meth:`build_task_encoder`.
+    ``task_latent_dim`` is the configured size of ``z_c``; :attr:`z_c_dim` its size in the decision input.
     """
 
     device: th.device
@@ -31,6 +35,7 @@ class TaskLatentPolicyMixin:
     z_c_dim: int
     task_encoder: TaskEncoder | None
     task_latent: th.Tensor
+    register_buffer: Any
 
     def build_task_encoder(
         self,
@@ -54,15 +59,16 @@ class TaskLatentPolicyMixin:
             self.task_encoder.optimizer = self.optimizer_class(
                 self.task_encoder.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
             )
-        self.reset_task_latent()
+        self.register_buffer("task_latent", th.zeros(1, self.z_c_dim, device=self.device), persistent=False)
 
     def set_task_latent(self, z_c: th.Tensor | np.ndarray) -> None:
         """Set the ``z_c`` that ``predict()`` acts on: one row for all observations, or one per observation."""
-        self.task_latent = th.as_tensor(z_c, dtype=th.float32, device=self.device).reshape(-1, self.z_c_dim)
+        z_c = th.as_tensor(z_c, dtype=th.float32, device=self.task_latent.device)
+        self.task_latent = z_c.reshape(-1, self.z_c_dim) if self.z_c_dim else z_c.reshape(max(len(z_c), 1), 0)
 
     def reset_task_latent(self) -> None:
         """Act on the prior mean (zeros) again."""
-        self.task_latent = th.zeros(1, self.z_c_dim, device=self.device)
+        self.task_latent = th.zeros(1, self.z_c_dim, device=self.task_latent.device)
 
     def acting_task_latent(self, n_observations: int) -> th.Tensor:
         """The acting ``z_c``, one row per observation (``ValueError`` when the row counts do not fit)."""
@@ -71,3 +77,10 @@ class TaskLatentPolicyMixin:
                 f"The task latent has {self.task_latent.shape[0]} rows but predict() got {n_observations} observations"
             )
         return self.task_latent.expand(n_observations, -1)
+
+    @staticmethod
+    def decision_input(obs: th.Tensor, z_c: th.Tensor, z_s: th.Tensor | None = None) -> th.Tensor:
+        """The decision networks' input ``[s, z_s, z_c]`` (``z_s`` left out when ``None``; ``z_c`` may be empty, or
+        one row broadcast to every observation)."""
+        z_c = z_c.expand(obs.shape[0], -1) if z_c.shape[0] == 1 else z_c
+        return th.cat([obs, z_c] if z_s is None else [obs, z_s, z_c], dim=-1)

@@ -60,14 +60,15 @@ class TaskEncoder(nn.Module):
         mean, raw_variance = self.net(context).split(self.latent_dim, dim=-1)
         return mean, F.softplus(raw_variance).clamp_min(MIN_FACTOR_VARIANCE)
 
-    def posterior(self, context: th.Tensor, mask: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor]:
+    def posterior(self, context: th.Tensor, weights: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor]:
         """``q(z_c | c)`` of each context set.
 
         :param context: ``(n_tasks, n_transitions, context_dim)``
-        :param mask: optional ``(n_tasks, n_transitions)`` 0/1 weights: which transitions belong to each set
+        :param weights: optional ``(n_tasks, n_transitions)`` factor weights (0 drops a transition from its set; ``w``
+            counts it ``w`` times, so that a subset of a larger context stands for the whole of it)
         :return: posterior means and variances, each ``(n_tasks, latent_dim)``
         """
-        return product_of_gaussians(*self(context), mask=mask)
+        return product_of_gaussians(*self(context), weights=weights)
 
     def reward_loss(self, transitions: th.Tensor, rewards: th.Tensor, z_c: th.Tensor) -> th.Tensor:
         """Mean squared error of the reward decoder's ``r ~ f(s, a, s', z_c)`` on transitions of the latents' tasks.
@@ -85,19 +86,25 @@ class TaskEncoder(nn.Module):
 
 
 def product_of_gaussians(
-    means: th.Tensor, variances: th.Tensor, mask: th.Tensor | None = None
+    means: th.Tensor, variances: th.Tensor, weights: th.Tensor | None = None
 ) -> tuple[th.Tensor, th.Tensor]:
     """Normalised product of ``N(0, I)`` and the factors ``N(means[..., i, :], variances[..., i, :])``.
 
     :param means: ``(..., n_factors, latent_dim)``
     :param variances: ``(..., n_factors, latent_dim)``, positive
-    :param mask: optional ``(..., n_factors)`` weights (0 drops a factor)
+    :param weights: optional ``(..., n_factors)`` weights of the factors (0 drops a factor; the precision of a
+        factor with weight ``w`` counts ``w`` times)
     :return: mean and variance of the product, each ``(..., latent_dim)``
     """
     precisions = 1.0 / variances
-    if mask is not None:
-        precisions = precisions * mask.unsqueeze(-1)
+    if weights is not None:
+        precisions = precisions * weights.unsqueeze(-1)
     return gaussian_from_natural(precisions.sum(dim=-2), (means * precisions).sum(dim=-2))
+
+
+def context_rows(obs: th.Tensor, actions: th.Tensor, rewards: th.Tensor, next_obs: th.Tensor) -> th.Tensor:
+    """Context transitions ``[s, a, r, s']`` along the last dimension (``rewards`` without its feature dimension)."""
+    return th.cat([obs, actions, rewards.unsqueeze(-1), next_obs], dim=-1)
 
 
 def gaussian_from_natural(precision_sum: th.Tensor, weighted_mean_sum: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
@@ -114,52 +121,3 @@ def kl_to_standard_normal(mean: th.Tensor, variance: th.Tensor) -> th.Tensor:
     :return: ``(...)``
     """
     return 0.5 * (variance + mean.square() - 1.0 - variance.log()).sum(dim=-1)
-
-
-class OnlinePosterior:
-    """Running posteriors of several environments, updated one transition at a time.
-
-    Holds, per environment, the sums of the factors' precisions and precision-weighted means (the natural
-    parameters), so adding a transition costs one encoder forward pass and resetting to the prior is zeroing.
-
-    :param n_envs: number of environments
-    :param latent_dim: size of ``z_c``
-    :param device: torch device of the sums
-    """
-
-    def __init__(self, n_envs: int, latent_dim: int, device: th.device | str = "cpu") -> None:
-        self.precision_sum = th.zeros(n_envs, latent_dim, device=device)
-        self.weighted_mean_sum = th.zeros(n_envs, latent_dim, device=device)
-        self.n_transitions = th.zeros(n_envs, dtype=th.long, device=device)
-
-    def reset(self, env_indices: th.Tensor | list[int] | None = None) -> None:
-        """Forget the context of the given environments (all by default): back to the prior."""
-        index = slice(None) if env_indices is None else env_indices
-        self.precision_sum[index] = 0.0
-        self.weighted_mean_sum[index] = 0.0
-        self.n_transitions[index] = 0
-
-    def add(self, means: th.Tensor, variances: th.Tensor, env_indices: th.Tensor | None = None) -> None:
-        """Multiply one factor into each selected environment's posterior.
-
-        :param means: ``(n, latent_dim)`` factor means, one row per selected environment
-        :param variances: ``(n, latent_dim)`` factor variances
-        :param env_indices: the ``n`` environments (all, in order, by default)
-        """
-        index = slice(None) if env_indices is None else env_indices
-        precisions = 1.0 / variances
-        self.precision_sum[index] += precisions
-        self.weighted_mean_sum[index] += means * precisions
-        self.n_transitions[index] += 1
-
-    def combined(self) -> OnlinePosterior:
-        """One posterior over the contexts of all environments (their factors multiplied together)."""
-        merged = OnlinePosterior(1, self.precision_sum.shape[1], self.precision_sum.device)
-        merged.precision_sum[0] = self.precision_sum.sum(dim=0)
-        merged.weighted_mean_sum[0] = self.weighted_mean_sum.sum(dim=0)
-        merged.n_transitions[0] = self.n_transitions.sum()
-        return merged
-
-    def distribution(self) -> tuple[th.Tensor, th.Tensor]:
-        """Posterior mean and variance of every environment, each ``(n_envs, latent_dim)``."""
-        return gaussian_from_natural(self.precision_sum, self.weighted_mean_sum)

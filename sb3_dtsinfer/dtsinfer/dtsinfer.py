@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
+from collections import defaultdict
 from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
-from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
@@ -16,9 +15,9 @@ from stable_baselines3.td3 import TD3
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_dtsinfer.common.base_class import MetaRLAlgorithm
 from sb3_dtsinfer.common.buffers import MultiTaskReplayBuffer
-from sb3_dtsinfer.common.meta import MetaParameters, check_blend_arguments
-from sb3_dtsinfer.common.task_inference import MetaRLAlgorithm
+from sb3_dtsinfer.dtsinfer.meta import MetaParameters, check_blend_arguments
 from sb3_dtsinfer.dtsinfer.policies import DTSInferPolicy, MlpPolicy
 
 
@@ -67,7 +66,8 @@ class DTSInfer(MetaRLAlgorithm, TD3):
     :param state_kl_weight: weight of ``KL(q(z_s | s) || N(0, I))`` in the VAE loss (eq. 4)
     :param task_batch_size: tasks per gradient step (each with its own context and ``z_c``)
     :param context_batch_size: context transitions per task per gradient step
-    :param context_capacity: transitions kept per task in the context buffer ``B_C``
+    :param context_capacity: transitions kept per task in the context buffer ``B_C`` (``None``: one whole visit,
+        ``episodes_per_task`` times the env's episode length)
     :param context_update: ``"episode"`` (default, PEARL): re-infer ``z_c`` between episodes; ``"step"``: after every
         transition (the paper's ``z_ct``). On PointNav "episode" adapted better (``docs/pointnav_investigation.md``)
     :param episodes_per_task: episodes of one task's inner training before moving to another task. With 2 (default)
@@ -119,7 +119,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         state_kl_weight: float = 1.0,
         task_batch_size: int = 8,
         context_batch_size: int = 32,
-        context_capacity: int = 400,
+        context_capacity: int | None = None,
         context_update: str = "episode",
         episodes_per_task: int = 2,
         meta_tau: float = 0.5,
@@ -132,11 +132,8 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        policy, env = self._policy_and_env(policy, env)  # DTSInfer("MultiTaskCheetahVel-v0") works too
         if n_steps != 1:
             raise ValueError(f"DTSInfer does not support n-step returns: n_steps must be 1, got {n_steps}")
-        if replay_buffer_class not in (None, MultiTaskReplayBuffer):
-            raise ValueError(f"DTSInfer needs MultiTaskReplayBuffer (per-task buffers), got {replay_buffer_class}")
         if reward_scale <= 0:
             raise ValueError(f"reward_scale must be > 0, got {reward_scale}")
         for name, value in (
@@ -147,17 +144,30 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         ):
             if value < 0:
                 raise ValueError(f"{name} must be >= 0, got {value}")
-        self._check_meta_arguments(
-            episodes_per_task, context_update, task_batch_size, context_batch_size, context_capacity, batch_size
-        )
-        env = maybe_make_env(env, verbose)
-        if env is not None:
-            self._check_spaces(env.observation_space, env.action_space)
         if use_meta_prior:
             check_blend_arguments(meta_tau, meta_tasks_per_blend)
+        self.exploration_noise = exploration_noise
+        self.action_l2 = action_l2
+        self.reward_scale = reward_scale
+        self.use_task_inference = use_task_inference
+        self.use_state_inference = use_state_inference
+        self.use_meta_prior = use_meta_prior
+        self.kl_weight = kl_weight
+        self.reward_decoder_weight = reward_decoder_weight
+        self.state_kl_weight = state_kl_weight
+        self.meta_tau = meta_tau
+        self.meta_tasks_per_blend = int(meta_tasks_per_blend)
         super().__init__(
             policy,
             env,
+            episodes_per_task=episodes_per_task,
+            context_update=context_update,
+            task_batch_size=task_batch_size,
+            context_batch_size=context_batch_size,
+            context_capacity=context_capacity,
+            require_tasks=use_task_inference,
+            replay_buffer_class=replay_buffer_class,
+            _init_setup_model=_init_setup_model,
             learning_rate=learning_rate,
             buffer_size=buffer_size,
             learning_starts=learning_starts,
@@ -167,7 +177,6 @@ class DTSInfer(MetaRLAlgorithm, TD3):
             train_freq=train_freq,
             gradient_steps=gradient_steps,
             action_noise=action_noise,
-            replay_buffer_class=MultiTaskReplayBuffer,
             replay_buffer_kwargs=replay_buffer_kwargs,
             optimize_memory_usage=optimize_memory_usage,
             n_steps=1,
@@ -180,39 +189,9 @@ class DTSInfer(MetaRLAlgorithm, TD3):
             verbose=verbose,
             seed=seed,
             device=device,
-            _init_setup_model=False,
         )
-        self.exploration_noise = exploration_noise
-        self.action_l2 = action_l2
-        self.reward_scale = reward_scale
-        self.use_task_inference = use_task_inference
-        self.use_state_inference = use_state_inference
-        self.use_meta_prior = use_meta_prior
-        self.kl_weight = kl_weight
-        self.reward_decoder_weight = reward_decoder_weight
-        self.state_kl_weight = state_kl_weight
-        self.meta_tau = meta_tau
-        self.meta_tasks_per_blend = int(meta_tasks_per_blend)
-        self._set_meta_arguments(
-            episodes_per_task,
-            context_update,
-            task_batch_size,
-            context_batch_size,
-            context_capacity,
-            require_tasks=use_task_inference,
-        )
-        if _init_setup_model:
-            self._setup_model()
 
-    @staticmethod
-    def _check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
-        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
-            raise ValueError(f"DTSInfer needs a 1-D Box observation space, got {observation_space}")
-        if not isinstance(action_space, spaces.Box):
-            raise ValueError(f"DTSInfer needs a Box action space, got {action_space}")
-
-    def _setup_model(self) -> None:
-        self.replay_buffer_kwargs = self._meta_replay_buffer_kwargs()
+    def _before_networks(self) -> None:
         self.policy_kwargs = {
             **self.policy_kwargs,
             "use_task_inference": self.use_task_inference,
@@ -223,15 +202,15 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         if self.action_noise is None and self.exploration_noise > 0:
             n_actions = int(np.prod(self.action_space.shape))
             self.action_noise = NormalActionNoise(np.zeros(n_actions), self.exploration_noise * np.ones(n_actions))
-        super()._setup_model()
+
+    def _after_networks(self) -> None:
         self.meta_parameters = (
             MetaParameters(self.meta_networks(), self.meta_tau, self.meta_tasks_per_blend).to(self.device)
             if self.use_meta_prior
             else None
         )
-        self._setup_task_inference()
 
-    # ----- the interface of MetaRLAlgorithm -------------------------------------------------------------------------
+    # ----- outer loop (eqs. 5-8) -----------------------------------------------------------------------------------
     def meta_networks(self) -> dict[str, nn.Module]:
         """Actor (theta, eq. 5), critics (w, eq. 6), state VAE (phi, eq. 7) and task encoder (varphi, eq. 8)."""
         networks: dict[str, nn.Module] = {"actor": self.actor, "critic": self.critic}
@@ -241,21 +220,24 @@ class DTSInfer(MetaRLAlgorithm, TD3):
             networks["task_encoder"] = self.policy.task_encoder
         return networks
 
-    def sync_targets(self) -> None:
+    def end_task_visit(self, env_index: int, task_id: int) -> None:
+        """A task's inner training is over: record its parameters, blend (eqs. 5-8), start the next from the blend
+        (the targets too)."""
+        if self.meta_parameters is None:
+            return
+        networks = self.meta_networks()
+        self.meta_parameters.record_task(networks)
+        self.meta_parameters.blend()
+        self.meta_parameters.load_into(networks)
         self.actor_target.load_state_dict(self.actor.state_dict())
         self.critic_target.load_state_dict(self.critic.state_dict())
+        self.logger.record("meta/n_blends", int(self.meta_parameters.n_recorded))
 
     # ----- training ------------------------------------------------------------------------------------------------
-    def _optimizers(self) -> list[th.optim.Optimizer]:
-        return [self.actor.optimizer, *self._critic_side_optimizers()]
-
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rate(self._optimizers())
-        sums = {
-            key: th.zeros((), device=self.device)
-            for key in ("critic", "actor", "task_kl", "z_c_std", "reward_decoder", "vae_kl", "vae_recon")
-        }
+        sums: dict[str, th.Tensor] = defaultdict(lambda: th.zeros((), device=self.device))
         n_actor_updates = 0
         for _ in range(gradient_steps):
             self._n_updates += 1
@@ -266,8 +248,9 @@ class DTSInfer(MetaRLAlgorithm, TD3):
             z_c, task_kl, z_c_std = self.infer_batch_task_latent(task_ids)
             z_c = z_c.repeat_interleave(per_task, dim=0)
             vae_loss, z_s, next_z_s = self._state_inference(obs, next_obs, sums)
-            decision = self._decision_input(obs, z_s, z_c)
-            next_decision = self._decision_input(next_obs, next_z_s, z_c.detach())
+            task_kl = task_kl.mean()
+            decision = self.policy.decision_input(obs, z_c, z_s)
+            next_decision = self.policy.decision_input(next_obs, z_c.detach(), next_z_s)
 
             with th.no_grad():
                 noise = actions.clone().normal_(0, self.target_policy_noise)
@@ -283,16 +266,12 @@ class DTSInfer(MetaRLAlgorithm, TD3):
             if self.reward_decoder_weight > 0:
                 reward_loss = self.policy.task_encoder.reward_loss(th.cat([obs, actions, next_obs], -1), rewards, z_c)
                 loss = loss + self.reward_decoder_weight * reward_loss
-                sums["reward_decoder"] += reward_loss.detach()
-            critic_side = self._critic_side_optimizers()
-            for optimizer in critic_side:
-                optimizer.zero_grad()
-            loss.backward()
-            for optimizer in critic_side:
-                optimizer.step()
-            sums["critic"] += critic_loss.detach()
-            sums["task_kl"] += task_kl.detach()
-            sums["z_c_std"] += z_c_std.detach()
+                sums["reward_decoder_loss"] += reward_loss.detach()
+            self.step_critic_side(loss)
+            sums["critic_loss"] += critic_loss.detach()
+            if self.uses_task_inference:
+                sums["task_kl"] += task_kl.detach()
+                sums["z_c_posterior_std"] += z_c_std.detach()
 
             if self._n_updates % self.policy_delay == 0:
                 actor_input = decision.detach()  # the actor sees a detached z_c (and z_s)
@@ -303,16 +282,16 @@ class DTSInfer(MetaRLAlgorithm, TD3):
                 self.actor.optimizer.zero_grad()
                 actor_loss.backward()
                 self.actor.optimizer.step()
-                sums["actor"] += actor_loss.detach()
+                sums["actor_loss"] += actor_loss.detach()
                 n_actor_updates += 1
                 polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
                 polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
-        self._record_train_logs(sums, gradient_steps, n_actor_updates)
+        self._record_train_logs(sums, dict.fromkeys(sums, gradient_steps) | {"actor_loss": n_actor_updates})
 
-    def _critic_side_optimizers(self) -> list[th.optim.Optimizer]:
-        """Optimizers stepped after every critic update: critics, Encoder1, Encoder2 + Decoder."""
-        modules = [self.critic, self.policy.task_encoder, self.policy.state_vae]
-        return [module.optimizer for module in modules if module is not None]
+    def _critic_side_modules(self) -> list[nn.Module]:
+        """Critics, Encoder1 and Encoder2 + Decoder: stepped together on one backward of their summed losses."""
+        vae = self.policy.state_vae
+        return [*super()._critic_side_modules(), *([] if vae is None else [vae])]
 
     def _state_inference(
         self, obs: th.Tensor, next_obs: th.Tensor, sums: dict[str, th.Tensor]
@@ -323,34 +302,17 @@ class DTSInfer(MetaRLAlgorithm, TD3):
             return th.zeros((), device=self.device), None, None
         vae_kl, reconstruction, z_s = vae.loss(th.cat([obs, next_obs], dim=0))
         sums["vae_kl"] += vae_kl.detach()
-        sums["vae_recon"] += reconstruction.detach()
+        sums["vae_reconstruction"] += reconstruction.detach()
         z_s = z_s.detach()
         return self.state_kl_weight * vae_kl + reconstruction, z_s[: len(obs)], z_s[len(obs) :]
 
-    @staticmethod
-    def _decision_input(obs: th.Tensor, z_s: th.Tensor | None, z_c: th.Tensor) -> th.Tensor:
-        """``[s, z_s, z_c]`` (``z_s`` left out without state inference; ``z_c`` is empty without task inference)."""
-        return th.cat([obs, z_c] if z_s is None else [obs, z_s, z_c], dim=-1)
-
-    def _record_train_logs(self, sums: dict[str, th.Tensor], gradient_steps: int, n_actor_updates: int) -> None:
-        """Log the mean losses of this ``train()`` call (one device sync for all of them)."""
-        values = {key: value.item() for key, value in sums.items()}
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/critic_loss", values["critic"] / gradient_steps)
-        if n_actor_updates:
-            self.logger.record("train/actor_loss", values["actor"] / n_actor_updates)
-        if self.uses_task_inference:
-            self.logger.record("train/task_kl", values["task_kl"] / gradient_steps)
-            self.logger.record("train/z_c_posterior_std", values["z_c_std"] / gradient_steps)
-        if self.reward_decoder_weight > 0:
-            self.logger.record("train/reward_decoder_loss", values["reward_decoder"] / gradient_steps)
-        if self.policy.state_vae is not None:
-            self.logger.record("train/vae_kl", values["vae_kl"] / gradient_steps)
-            self.logger.record("train/vae_reconstruction", values["vae_recon"] / gradient_steps)
-
     # ----- save / load ---------------------------------------------------------------------------------------------
+    def _extra_optimized_modules(self) -> list[str]:
+        return [*super()._extra_optimized_modules(), *(["policy.state_vae"] if self.policy.state_vae else [])]
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "meta_parameters"]
+
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, tensors = super()._get_torch_save_params()
-        if self.policy.state_vae is not None:
-            state_dicts.append("policy.state_vae.optimizer")
-        return state_dicts, tensors
+        return [*state_dicts, *(["meta_parameters"] if self.meta_parameters is not None else [])], tensors

@@ -14,6 +14,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from sb3_dtsinfer.common.critics import BatchedCritic
+from sb3_dtsinfer.common.env_utils import check_flat_box
 from sb3_dtsinfer.common.policies import TaskLatentPolicyMixin, context_dim_of
 from sb3_dtsinfer.common.task_encoder import kl_to_standard_normal
 
@@ -108,8 +109,7 @@ class DTSInferPolicy(TaskLatentPolicyMixin, TD3Policy):
         n_critics: int = 2,
         layer_norm: bool = False,
     ) -> None:
-        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
-            raise ValueError(f"DTSInferPolicy needs a 1-D Box observation space, got {observation_space}")
+        check_flat_box(observation_space, "DTSInferPolicy")
         for name, size in (("task_latent_dim", task_latent_dim), ("state_latent_dim", state_latent_dim)):
             if int(size) <= 0:
                 raise ValueError(f"{name} must be a positive integer, got {size}")
@@ -153,7 +153,7 @@ class DTSInferPolicy(TaskLatentPolicyMixin, TD3Policy):
         return self.obs_dim + self.z_s_dim + self.z_c_dim
 
     def make_features_extractor(self) -> FlattenExtractor:
-        """The decision networks' features: the concatenation ``[s, z_s, z_c]`` built by :meth:`decision_input`."""
+        """The decision networks' features: the concatenation ``[s, z_s, z_c]`` built by :meth:`acting_input`."""
         return FlattenExtractor(self.decision_space)
 
     def make_actor(self, features_extractor: FlattenExtractor | None = None) -> Actor:
@@ -202,24 +202,22 @@ class DTSInferPolicy(TaskLatentPolicyMixin, TD3Policy):
         )
         return data
 
-    def decision_input(self, obs: th.Tensor, z_c: th.Tensor, deterministic: bool = False) -> th.Tensor:
+    def acting_input(self, obs: th.Tensor, z_c: th.Tensor, deterministic: bool = False) -> th.Tensor:
         """``[s, z_s, z_c]`` with ``z_s`` from Encoder2 (its mean when ``deterministic``), no gradient into Encoder2.
 
         :param obs: ``(batch, obs_dim)``
-        :param z_c: ``(batch, z_c_dim)`` or ``(1, z_c_dim)`` (broadcast); ignored without task inference
+        :param z_c: ``(batch, z_c_dim)`` or ``(1, z_c_dim)`` (broadcast); empty without task inference
         :param deterministic: use the mean of ``q(z_s | s)``
         """
-        parts = [obs]
+        z_s = None
         if self.state_vae is not None:
             with th.no_grad():
-                parts.append(self.state_vae.latent(obs, deterministic))
-        if self.use_task_inference:
-            parts.append(z_c.expand(obs.shape[0], -1) if z_c.shape[0] == 1 else z_c)
-        return th.cat(parts, dim=-1)
+                z_s = self.state_vae.latent(obs, deterministic)
+        return self.decision_input(obs, z_c, z_s)
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         obs = observation.float()
-        return self.actor(self.decision_input(obs, self.acting_task_latent(obs.shape[0]), deterministic))
+        return self.actor(self.acting_input(obs, self.acting_task_latent(obs.shape[0]), deterministic))
 
     def set_training_mode(self, mode: bool) -> None:
         if mode == self.training:

@@ -11,17 +11,14 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
-from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.sac import SAC
-from torch import nn
 from torch.nn import functional as F
 
+from sb3_dtsinfer.common.base_class import MetaRLAlgorithm
 from sb3_dtsinfer.common.buffers import MultiTaskReplayBuffer, TaskBatch
-from sb3_dtsinfer.common.task_inference import MetaRLAlgorithm
 from sb3_dtsinfer.pearl.policies import MlpPolicy, PEARLPolicy
 
 
@@ -56,7 +53,7 @@ class PEARL(MetaRLAlgorithm, SAC):
     :param kl_weight: weight of the KL to the prior in the encoder loss (PEARL: 0.1, 1.0 on ant-goal)
     :param task_batch_size: tasks per gradient step (PEARL's meta-batch: 16)
     :param context_batch_size: context transitions per task per gradient step (PEARL: 100)
-    :param context_capacity: transitions kept per task in its encoder buffer
+    :param context_capacity: transitions kept per task in its encoder buffer (``None``: a whole visit)
     :param prior_episodes: episodes of a visit on prior samples, into both buffers (PEARL: 400 steps = 2)
     :param posterior_episodes: episodes of a visit on posterior samples, into both buffers (PEARL: 0 on most envs)
     :param extra_rl_episodes: episodes of a visit on posterior samples, into the RL buffer only (PEARL: 600 steps = 3)
@@ -92,7 +89,7 @@ class PEARL(MetaRLAlgorithm, SAC):
         kl_weight: float = 0.1,
         task_batch_size: int = 16,
         context_batch_size: int = 100,
-        context_capacity: int = 400,
+        context_capacity: int | None = None,
         prior_episodes: int = 2,
         posterior_episodes: int = 0,
         extra_rl_episodes: int = 3,
@@ -105,7 +102,6 @@ class PEARL(MetaRLAlgorithm, SAC):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        policy, env = self._policy_and_env(policy, env)  # PEARL("MultiTaskCheetahVel-v0") works too
         if reward_scale <= 0 or kl_weight < 0:
             raise ValueError(f"reward_scale must be > 0 and kl_weight >= 0, got {reward_scale} and {kl_weight}")
         episodes = {"prior": prior_episodes, "posterior": posterior_episodes, "extra_rl": extra_rl_episodes}
@@ -114,18 +110,21 @@ class PEARL(MetaRLAlgorithm, SAC):
                 "prior_episodes, posterior_episodes and extra_rl_episodes must be >= 0 and a visit must collect "
                 f"context (prior_episodes + posterior_episodes >= 1), got {episodes}"
             )
-        episodes_per_task = prior_episodes + posterior_episodes + extra_rl_episodes
-        self._check_meta_arguments(
-            episodes_per_task, "episode", task_batch_size, context_batch_size, context_capacity, batch_size
-        )
-        env = maybe_make_env(env, verbose)
-        if env is not None and (
-            not isinstance(env.observation_space, spaces.Box) or len(env.observation_space.shape) != 1
-        ):
-            raise ValueError(f"PEARL needs a 1-D Box observation space, got {env.observation_space}")
+        self.reward_scale = reward_scale
+        self.kl_weight = kl_weight
+        self.prior_episodes = int(prior_episodes)
+        self.posterior_episodes = int(posterior_episodes)
+        self.extra_rl_episodes = int(extra_rl_episodes)
         super().__init__(
             policy,
             env,
+            episodes_per_task=prior_episodes + posterior_episodes + extra_rl_episodes,
+            context_update="episode",
+            task_batch_size=task_batch_size,
+            context_batch_size=context_batch_size,
+            context_capacity=context_capacity,
+            require_tasks=True,
+            _init_setup_model=_init_setup_model,
             learning_rate=learning_rate,
             buffer_size=buffer_size,
             learning_starts=learning_starts,
@@ -134,7 +133,6 @@ class PEARL(MetaRLAlgorithm, SAC):
             gamma=gamma,
             train_freq=train_freq,
             gradient_steps=gradient_steps,
-            replay_buffer_class=MultiTaskReplayBuffer,
             replay_buffer_kwargs=replay_buffer_kwargs,
             ent_coef=ent_coef,
             target_update_interval=target_update_interval,
@@ -145,32 +143,7 @@ class PEARL(MetaRLAlgorithm, SAC):
             verbose=verbose,
             seed=seed,
             device=device,
-            _init_setup_model=False,
         )
-        self.reward_scale = reward_scale
-        self.kl_weight = kl_weight
-        self.prior_episodes = int(prior_episodes)
-        self.posterior_episodes = int(posterior_episodes)
-        self.extra_rl_episodes = int(extra_rl_episodes)
-        self.meta_parameters = None  # PEARL has no meta-parameter blending
-        self._set_meta_arguments(
-            episodes_per_task, "episode", task_batch_size, context_batch_size, context_capacity, require_tasks=True
-        )
-        if _init_setup_model:
-            self._setup_model()
-
-    def _setup_model(self) -> None:
-        self.replay_buffer_kwargs = self._meta_replay_buffer_kwargs()
-        super()._setup_model()
-        self.meta_parameters = None
-        self._setup_task_inference()
-
-    # ----- the interface of MetaRLAlgorithm -------------------------------------------------------------------------
-    def meta_networks(self) -> dict[str, nn.Module]:
-        return {"actor": self.actor, "critic": self.critic, "task_encoder": self.policy.task_encoder}
-
-    def sync_targets(self) -> None:
-        self.critic_target.load_state_dict(self.critic.state_dict())
 
     def visit_phase(self, visit_episode: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Prior-z episodes first, then posterior-z episodes (both collect context), then extra RL-only episodes."""
@@ -179,22 +152,24 @@ class PEARL(MetaRLAlgorithm, SAC):
 
     # ----- training ------------------------------------------------------------------------------------------------
     def _optimizers(self) -> list[th.optim.Optimizer]:
-        optimizers = [self.actor.optimizer, self.critic.optimizer, self.policy.task_encoder.optimizer]
+        optimizers = super()._optimizers()
         return optimizers if self.ent_coef_optimizer is None else [*optimizers, self.ent_coef_optimizer]
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rate(self._optimizers())
-        sums = {key: th.zeros((), device=self.device) for key in ("critic", "actor", "ent_coef", "task_kl", "z_std")}
+        keys = ("critic_loss", "actor_loss", "ent_coef", "task_kl", "z_c_posterior_std")
+        sums = {key: th.zeros((), device=self.device) for key in keys}
         for gradient_step in range(gradient_steps):
             task_ids, per_task, batch = self.sample_meta_batch(batch_size)
-            z_c, task_kl, z_std = self.infer_batch_task_latent(task_ids)
+            z_c, task_kl, z_c_std = self.infer_batch_task_latent(task_ids)
+            task_kl = task_kl.mean()
             z_c = z_c.repeat_interleave(per_task, dim=0)
             obs = batch.observations.flatten(0, 1)
             detached = self.policy.decision_input(obs, z_c.detach())
             actions, log_prob, ent_coef = self.sample_actions_and_entropy_coefficient(detached)
             critic_loss = self.critic_loss(batch, self.policy.decision_input(obs, z_c), z_c.detach(), ent_coef)
-            self.step_critic_and_encoder(critic_loss + self.kl_weight * task_kl)  # the information bottleneck
+            self.step_critic_side(critic_loss + self.kl_weight * task_kl)  # the information bottleneck
             actor_loss = self.actor_loss(detached, actions, log_prob, ent_coef)
             self.actor.optimizer.zero_grad()
             actor_loss.backward()  # the actor sees a detached z: no gradient reaches the encoder
@@ -202,13 +177,10 @@ class PEARL(MetaRLAlgorithm, SAC):
             if gradient_step % self.target_update_interval == 0:
                 polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
                 polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
-            sums["critic"] += critic_loss.detach()
-            sums["actor"] += actor_loss.detach()
-            sums["ent_coef"] += ent_coef.squeeze()
-            sums["task_kl"] += task_kl.detach()
-            sums["z_std"] += z_std.detach()
+            for key, value in zip(keys, (critic_loss, actor_loss, ent_coef.squeeze(), task_kl, z_c_std), strict=True):
+                sums[key] += value.detach()
         self._n_updates += gradient_steps
-        self._record_train_logs(sums, gradient_steps)
+        self._record_train_logs(sums, dict.fromkeys(keys, gradient_steps))
 
     def sample_actions_and_entropy_coefficient(self, decision: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """Policy actions on ``[s, z]`` (``z`` detached), their log-probabilities, and the entropy coefficient.
@@ -234,15 +206,6 @@ class PEARL(MetaRLAlgorithm, SAC):
         q_values = th.cat(self.critic(decision, actions), dim=1)
         return (ent_coef * log_prob - q_values.min(dim=1, keepdim=True)[0]).mean()
 
-    def step_critic_and_encoder(self, loss: th.Tensor) -> None:
-        """One optimizer step of the critics and the encoder on ``loss`` (the critic loss plus the weighted KL)."""
-        optimizers = (self.critic.optimizer, self.policy.task_encoder.optimizer)
-        for optimizer in optimizers:
-            optimizer.zero_grad()
-        loss.backward()
-        for optimizer in optimizers:
-            optimizer.step()
-
     def critic_loss(self, batch: TaskBatch, decision: th.Tensor, z_c: th.Tensor, ent_coef: th.Tensor) -> th.Tensor:
         """SAC's soft Bellman loss of the twin critics on ``[s, z]``; ``z`` keeps its gradient into the encoder.
 
@@ -260,12 +223,3 @@ class PEARL(MetaRLAlgorithm, SAC):
             target_q = self.reward_scale * rewards + (1 - dones) * self.gamma * next_q
         current_q = self.critic(decision, batch.actions.flatten(0, 1))
         return 0.5 * sum(F.mse_loss(q, target_q) for q in current_q)
-
-    def _record_train_logs(self, sums: dict[str, th.Tensor], gradient_steps: int) -> None:
-        values = {key: value.item() / gradient_steps for key, value in sums.items()}
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/critic_loss", values["critic"])
-        self.logger.record("train/actor_loss", values["actor"])
-        self.logger.record("train/ent_coef", values["ent_coef"])
-        self.logger.record("train/task_kl", values["task_kl"])
-        self.logger.record("train/z_c_posterior_std", values["z_std"])

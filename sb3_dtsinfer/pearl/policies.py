@@ -12,6 +12,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.sac.policies import SACPolicy
 from torch import nn
 
+from sb3_dtsinfer.common.env_utils import check_flat_box
 from sb3_dtsinfer.common.policies import TaskLatentPolicyMixin, context_dim_of
 
 
@@ -49,8 +50,7 @@ class PEARLPolicy(TaskLatentPolicyMixin, SACPolicy):
         optimizer_kwargs: dict[str, Any] | None = None,
         n_critics: int = 2,
     ) -> None:
-        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
-            raise ValueError(f"PEARLPolicy needs a 1-D Box observation space, got {observation_space}")
+        check_flat_box(observation_space, "PEARLPolicy")
         if use_sde:
             raise ValueError("PEARLPolicy does not support use_sde=True")
         if int(task_latent_dim) <= 0:
@@ -96,11 +96,6 @@ class PEARLPolicy(TaskLatentPolicyMixin, SACPolicy):
             data.pop(key, None)
         data.update(task_latent_dim=self.task_latent_dim, task_encoder_arch=self.task_encoder_arch)
         return data
-
-    @staticmethod
-    def decision_input(obs: th.Tensor, z_c: th.Tensor) -> th.Tensor:
-        """``[s, z_c]``: ``(batch, obs_dim + z_c_dim)``."""
-        return th.cat([obs, z_c], dim=-1)
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         obs = observation.float()

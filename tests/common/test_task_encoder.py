@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import torch as th
 from torch.distributions import Normal, kl_divergence
 
-from sb3_dtsinfer.common.task_encoder import OnlinePosterior, TaskEncoder, kl_to_standard_normal, product_of_gaussians
+from sb3_dtsinfer.common.task_encoder import TaskEncoder, kl_to_standard_normal, product_of_gaussians
 
 
 def test_product_of_gaussians_matches_hand_computation() -> None:
@@ -65,25 +64,3 @@ def test_reward_decoder_is_optional_and_learns_a_latent_dependent_reward() -> No
         optimizer.step()
     assert loss.item() < 0.1 * first
     assert encoder.reward_loss(transitions, rewards, z_c.flip(0)).item() > 3 * loss.item(), "the wrong z_c costs"
-
-
-def test_online_posterior_equals_batch_product() -> None:
-    means, variances = th.randn(2, 6, 3), th.rand(2, 6, 3) + 0.2
-    online = OnlinePosterior(n_envs=2, latent_dim=3)
-    for step in range(6):
-        online.add(means[:, step], variances[:, step])
-    batch_mean, batch_variance = product_of_gaussians(means, variances)
-    online_mean, online_variance = online.distribution()
-    th.testing.assert_close(online_mean, batch_mean)
-    th.testing.assert_close(online_variance, batch_variance)
-    online.reset([1])
-    mean, variance = online.distribution()
-    th.testing.assert_close(mean[1], th.zeros(3))
-    th.testing.assert_close(variance[1], th.ones(3))
-    assert online.n_transitions.tolist() == [6, 0]
-    online.add(means[:1, 0], variances[:1, 0], th.tensor([1]))
-    np.testing.assert_allclose(
-        online.distribution()[0][1].numpy(),
-        product_of_gaussians(means[:1, :1], variances[:1, :1])[0][0].numpy(),
-        rtol=1e-6,
-    )

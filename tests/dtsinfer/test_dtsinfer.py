@@ -13,8 +13,8 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from sb3_dtsinfer import DTSInfer
-from sb3_dtsinfer.common.adaptation import evaluate_adaptation
 from sb3_dtsinfer.common.buffers import MultiTaskReplayBuffer
+from sb3_dtsinfer.common.evaluation import evaluate_adaptation
 
 POINT = "MultiTaskPointNav-v0"
 
@@ -54,7 +54,7 @@ def test_ablation_flags(tiny_kwargs, flags: dict, decision_dim: int, networks: s
     assert (model.policy.task_encoder is None) == (not flags.get("use_task_inference", True))
     assert (model.policy.state_vae is None) == (not flags.get("use_state_inference", True))
     if networks is None:
-        assert model.meta_parameters is None
+        assert model.meta_parameters is None and model.use_meta_prior is False
     else:
         assert set(model.meta_networks()) == networks
     model.learn(300)
@@ -111,38 +111,43 @@ def test_unsupported_spaces(tiny_kwargs) -> None:
         DTSInfer("MlpPolicy", "FrozenLake-v1", **tiny_kwargs(use_task_inference=False))
 
 
-def test_tasks_switch_every_block_and_posteriors_reset(tiny_kwargs) -> None:
+def test_tasks_switch_every_visit_and_posteriors_reset(tiny_kwargs) -> None:
     model = DTSInfer(POINT, **tiny_kwargs(episodes_per_task=2))
     seen_tasks: list[tuple] = []
+    context_at_episode_end: list[int] = []
 
     def record(locals_: dict, _globals: dict) -> bool:
+        # runs after the task schedule: at an episode end, the next episode's posterior is already set up
         if locals_["dones"][0]:
             seen_tasks.append(tuple(locals_["infos"][0]["task"]["goal"]))
+            context_at_episode_end.append(int(model.task_posterior.n_transitions[0]))
         return True
 
     model.learn(200 * 8, callback=record)
     assert len(seen_tasks) == 8
     assert all(seen_tasks[i] == seen_tasks[i + 1] for i in range(0, 8, 2)), "a task lasts episodes_per_task episodes"
-    assert len(set(seen_tasks)) >= 3, "blocks move to other training tasks"
+    assert all(seen_tasks[i] != seen_tasks[i + 1] for i in range(1, 7, 2)), "a visit moves to another task"
     assert all(task in {tuple(t["goal"]) for t in model.train_tasks} for task in seen_tasks)
+    assert context_at_episode_end == [200, 0] * 4, "the posterior keeps the visit's context, then resets"
 
 
 def test_step_mode_posterior_follows_the_context(tiny_kwargs) -> None:
     model = DTSInfer(POINT, **tiny_kwargs(context_update="step"))
     model.learn(150)  # the training callback leaves the policy on the prior
     th.testing.assert_close(model.policy.task_latent, th.zeros(1, 3))
-    model.reset_task_inference(1)
-    model.start_episodes([0], sample_latent=False)
-    model.update_acting_latent()
+    model.reset_posterior()
+    model.start_episodes([0], sample=False)
+    model.refresh_acting_latent()
     th.testing.assert_close(model.policy.task_latent, th.zeros(1, 3))
-    rows = model.context_rows(np.zeros((1, 2)), np.ones((1, 2)), np.array([-1.0]), np.full((1, 2), 0.1))
-    model.observe_context(rows)
-    model.update_acting_latent()
+    transition = (np.zeros((1, 2)), np.ones((1, 2)), np.array([-1.0]), np.full((1, 2), 0.1))
+    model.observe_context(*transition)
+    model.refresh_acting_latent()
+    rows = th.tensor([[0.0, 0.0, 1.0, 1.0, -1.0, 0.1, 0.1]])
     expected = model.policy.task_encoder.posterior(rows.unsqueeze(1))[0]
     th.testing.assert_close(model.policy.task_latent, expected.detach())
-    model.context_update = "episode"
-    model.update_acting_latent()
-    th.testing.assert_close(model.policy.task_latent, th.zeros(1, 3)), "episode mode waits for the next episode"
+    model.task_posterior.context_update = "episode"
+    model.refresh_acting_latent()
+    th.testing.assert_close(model.policy.task_latent, th.zeros(1, 3), msg="episode mode waits for the next episode")
 
 
 def test_training_logs_every_loss(tiny_kwargs, tmp_path: Path) -> None:
@@ -156,17 +161,26 @@ def test_training_logs_every_loss(tiny_kwargs, tmp_path: Path) -> None:
 
 
 def test_only_critic_gradients_reach_the_task_encoder(tiny_kwargs) -> None:
+    """Encoder1's gradient is the critic loss's; the actor's backward (after it) adds nothing to it."""
     model = DTSInfer(POINT, **tiny_kwargs(kl_weight=0.0, learning_starts=10))
     model.learn(210)
     encoder = model.policy.task_encoder
-    before = [p.detach().clone() for p in encoder.parameters()]
-    model.policy.task_encoder.optimizer.zero_grad()
-    model.actor.optimizer.step = lambda *a, **k: None  # type: ignore[method-assign]
+    grads: dict[str, list[th.Tensor]] = {}
+
+    def snapshot(name: str, step):
+        def recording_step(*args, **kwargs):
+            grads[name] = [p.grad.clone() for p in encoder.parameters()]
+            return step(*args, **kwargs)
+
+        return recording_step
+
+    encoder.optimizer.step = snapshot("after_critic_loss", encoder.optimizer.step)  # type: ignore[method-assign]
+    model.actor.optimizer.step = snapshot("after_actor_loss", model.actor.optimizer.step)  # type: ignore[method-assign]
     model._n_updates = 1  # the next update is an actor update (policy_delay=2)
     model.train(1, model.batch_size)
-    assert any(not th.equal(a, b) for a, b in zip(before, encoder.parameters(), strict=True)), (
-        "critic loss moves Encoder1"
-    )
+    assert any(g.abs().sum() > 0 for g in grads["after_critic_loss"]), "the critic loss reaches Encoder1"
+    for critic_grad, actor_grad in zip(grads["after_critic_loss"], grads["after_actor_loss"], strict=True):
+        th.testing.assert_close(actor_grad, critic_grad, rtol=0, atol=0, msg="the actor loss must not reach Encoder1")
 
 
 def test_reward_decoder_trains_the_task_encoder_and_is_saved(tiny_kwargs, tmp_path: Path) -> None:
@@ -205,7 +219,9 @@ def test_learns_on_point_nav_when_the_goal_is_observed(tiny_kwargs) -> None:
     model = DTSInfer(
         "MlpPolicy",
         env,
-        **tiny_kwargs(learning_starts=400, batch_size=64, use_task_inference=False, policy_kwargs=policy_kwargs),
+        **tiny_kwargs(
+            learning_starts=400, batch_size=64, use_task_inference=False, policy_kwargs=policy_kwargs, seed=1
+        ),
     )
     tasks = env.unwrapped.test_tasks[:8]
     before = evaluate_adaptation(model, gym.make(POINT, oracle=True), n_episodes=1, tasks=tasks).returns.mean()

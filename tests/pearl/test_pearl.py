@@ -13,7 +13,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 
 from sb3_dtsinfer import PEARL, MetaEvalCallback, evaluate_adaptation
-from sb3_dtsinfer.common.meta import MetaTaskCallback
+from sb3_dtsinfer.common.schedule import MetaTaskCallback
 from sb3_dtsinfer.evaluate import main as evaluate_main
 from sb3_dtsinfer.plot import main as plot_main
 
@@ -26,7 +26,7 @@ def test_defaults_follow_the_pearl_reference() -> None:
     assert (model.task_batch_size, model.context_batch_size, model.episodes_per_task) == (16, 100, 5)
     assert model.policy.task_latent_dim == 5 and model.policy.task_encoder_arch == [200, 200, 200]
     assert model.policy.net_arch == [300, 300, 300] and float(model.ent_coef) == 1.0
-    assert model.meta_parameters is None, "PEARL has no meta-parameter blending"
+    assert not hasattr(model, "meta_parameters"), "PEARL has no meta-parameter blending"
 
 
 @pytest.mark.parametrize(
@@ -53,32 +53,33 @@ def test_a_visit_collects_prior_then_posterior_then_rl_only_episodes(tiny_pearl_
     class RecordActingPosterior(BaseCallback):
         def _on_step(self) -> bool:
             if self.n_calls % 200 == 1:  # the first step of each episode
-                variances.append(float(self.model._episode_variance.mean()))
+                variances.append(float(self.model.task_posterior.episode_variance.mean()))
             return True
 
     model.learn(600, callback=RecordActingPosterior())
     context, transitions = model.replay_buffer.context.sizes, model.replay_buffer.transitions.sizes
     assert transitions.sum() == 600 and transitions.max() == 600, "one task for the whole visit"
     assert context.max() == 400, "the extra RL episode stays out of the encoder buffer"
-    assert model.online_posterior.n_transitions.item() == 0, "the next visit starts at the prior"
+    assert model.task_posterior.n_transitions.item() == 0, "the next visit starts at the prior"
     np.testing.assert_array_equal(model.visit_phase(np.arange(3)), [[True, False, False], [True, True, False]])
     # the prior-z episode acts on the prior, the next two on the posterior of the first two episodes' context only
     assert variances[0] == 1.0 and variances[1] < 0.5 and variances[2] < variances[1]
 
 
 def test_the_encoder_buffer_is_cleared_before_a_task_s_new_visit(tiny_pearl_kwargs) -> None:
+    """At a visit's end the next task's encoder buffer is emptied, but only after SB3 stored the step's transition."""
     model = PEARL(POINT, **tiny_pearl_kwargs(prior_episodes=1, extra_rl_episodes=0))
     model.learn(200)
-    task = int(np.flatnonzero(model.replay_buffer.context.sizes)[0])
-    model.replay_buffer.context.sizes[:] = 0
-    model.replay_buffer.context.sizes[task] = 123  # stale encoder data of a task about to be visited again
     callback = MetaTaskCallback()
     callback.init_callback(model)
-    callback.task_ids = np.array([task])
-    callback.next_task_ids = np.array([task])
-    callback.block_episode = np.zeros(1, dtype=np.int64)
-    callback._end_episode(0)  # a visit of one episode ends: the next visit of the same task starts clean
-    assert model.replay_buffer.context.sizes[task] == 0
+    model.task_schedule.start(1)
+    next_task = model.task_schedule.draw_next_task(0)
+    model.replay_buffer.context.sizes[next_task] = 123  # stale encoder data of the task about to be visited again
+    callback._end_episode(0)  # a visit of one episode ends
+    assert model.task_schedule.task_ids[0] == next_task
+    assert model.replay_buffer.context.sizes[next_task] == 123, "SB3 stores the step's transition after callbacks"
+    callback.on_rollout_end()
+    assert model.replay_buffer.context.sizes[next_task] == 0, "the next visit starts with an empty encoder buffer"
 
 
 def test_only_critic_gradients_and_the_kl_reach_the_encoder(tiny_pearl_kwargs) -> None:
@@ -133,7 +134,7 @@ def test_adapt_vec_env_and_save_load_exact(tmp_path: Path, tiny_pearl_kwargs) ->
     assert loaded.train_tasks == model.train_tasks and loaded.episodes_per_task == model.episodes_per_task
     task = gym.make(POINT).unwrapped.test_tasks[0]
     returns = loaded.adapt(gym.make(POINT), n_episodes=2, task=task)
-    assert returns.shape == (2,) and loaded.online_posterior.n_transitions.item() == 400
+    assert returns.shape == (2,) and loaded.task_posterior.n_transitions.item() == 400
     assert not th.equal(loaded.policy.task_latent, th.zeros(1, 3)), "predict() acts on the posterior"
     loaded.learn(200, reset_num_timesteps=False)
     assert loaded.num_timesteps == 800

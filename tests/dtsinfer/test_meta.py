@@ -6,7 +6,7 @@ import pytest
 import torch as th
 from torch import nn
 
-from sb3_dtsinfer.common.meta import MetaParameters, check_blend_arguments
+from sb3_dtsinfer.dtsinfer.meta import MetaParameters, check_blend_arguments
 
 
 def _net(value: float) -> nn.Linear:

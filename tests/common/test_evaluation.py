@@ -14,7 +14,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 
 from sb3_dtsinfer import DTSInfer, MetaEvalCallback
-from sb3_dtsinfer.common.adaptation import evaluate_adaptation, task_readout_r2
+from sb3_dtsinfer.common.evaluation import evaluate_adaptation, task_readout_r2
 from sb3_dtsinfer.envs import GaussianObservationNoise, RandomTrainTask, RL2Wrapper
 
 POINT = "MultiTaskPointNav-v0"
@@ -29,7 +29,7 @@ def test_evaluate_adaptation_shapes_tasks_and_state(tiny_kwargs) -> None:
     assert result.returns.shape == (3, 2) and result.all_returns.shape == (2, 3, 2)
     assert result.latents.shape == (2, 3, 3)
     assert result.tasks == tasks
-    th.testing.assert_close(model.policy.task_latent, th.ones(1, 3)), "the model's own z_c is restored"
+    th.testing.assert_close(model.policy.task_latent, th.ones(1, 3), msg="the model's own z_c is restored")
     # a point that never moves earns -|goal|^2 per step: returns must depend on the task they were run on
     assert len(set(np.round(result.returns[:, 0], 3))) == 3
 
@@ -66,7 +66,7 @@ def test_adapt_leaves_the_loaded_model_acting_on_the_posterior(tiny_kwargs, tmp_
     prior_action = model.predict(obs, deterministic=True)[0]
     returns = model.adapt(env, n_episodes=2, task=task)
     assert returns.shape == (2,) and env.unwrapped.task == task
-    assert int(model.online_posterior.n_transitions[0]) == 2 * 200, "every transition is context"
+    assert int(model.task_posterior.n_transitions[0]) == 2 * 200, "every transition is context"
     mean = model.posterior()[0]
     th.testing.assert_close(model.policy.task_latent, mean)
     assert not np.array_equal(model.predict(obs, deterministic=True)[0], prior_action)
@@ -83,7 +83,7 @@ def test_adapt_on_a_vec_env_pools_every_sub_env_into_one_posterior(tiny_kwargs) 
     returns = model.adapt(vec_env, n_episodes=1, task=task, deterministic=True, sample_latent=False)
     assert returns.shape == (1,)
     assert vec_env.get_attr("task") == [task, task]
-    assert model.online_posterior.n_transitions.tolist() == [2 * 200]
+    assert model.task_posterior.n_transitions.tolist() == [2 * 200]
     with pytest.raises(ValueError, match="n_episodes"):
         model.adapt(vec_env, n_episodes=0)
 

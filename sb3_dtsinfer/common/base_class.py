@@ -1,0 +1,441 @@
+"""The base of the off-policy context-based meta-RL algorithms (DTS-Infer on TD3, PEARL on SAC).
+
+:class:`MetaRLAlgorithm` is placed before the SB3 algorithm class (``class DTSInfer(MetaRLAlgorithm, TD3)``). It
+owns what both algorithms share, in a fixed order, so that a subclass only fills small hooks:
+
+- construction: ``Algo("EnvId-v0")``, the shared meta-RL arguments checked once, the env's spaces checked, the
+  per-task :class:`~sb3_dtsinfer.common.buffers.MultiTaskReplayBuffer`, the training tasks read from the env;
+- ``_setup_model``: independent random streams for the buffer and the :class:`TaskSchedule`, the subclass's
+  ``_before_networks`` / ``_after_networks`` hooks around SB3's, and the acting :class:`TaskPosterior`;
+- ``learn()`` with the task schedule (:class:`MetaTaskCallback`) in front of the user's callbacks;
+- acting: the posterior glue the schedule and adaptation call (:class:`TaskInferenceAgent`);
+- training: meta-batch sampling, ``z_c`` of each task's context (eq. 1) and the joint critic-plus-encoder step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from typing import Any, TypeVar
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
+from stable_baselines3.common.type_aliases import MaybeCallback
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_dtsinfer.common.adaptation import run_posterior_episodes
+from sb3_dtsinfer.common.buffers import MultiTaskReplayBuffer, TaskBatch
+from sb3_dtsinfer.common.env_utils import as_vec_env, check_flat_box, episode_length_of, train_tasks_of
+from sb3_dtsinfer.common.posterior import CONTEXT_UPDATES, TaskPosterior
+from sb3_dtsinfer.common.schedule import MetaTaskCallback, TaskSchedule
+from sb3_dtsinfer.common.task_encoder import context_rows, kl_to_standard_normal
+from sb3_dtsinfer.envs.base import Task, canonical_task
+
+#: What ``learn()`` runs without an argument: the paper's budget.
+DEFAULT_TOTAL_TIMESTEPS = 1_000_000
+#: Episode length assumed for ``context_capacity`` when the env has no time limit.
+DEFAULT_EPISODE_LENGTH = 200
+SelfMetaRLAlgorithm = TypeVar("SelfMetaRLAlgorithm", bound="MetaRLAlgorithm")
+
+
+def check_meta_arguments(
+    episodes_per_task: int,
+    context_update: str,
+    task_batch_size: int,
+    context_batch_size: int,
+    context_capacity: int | None,
+    batch_size: int,
+) -> None:
+    """``ValueError`` for shared meta-RL arguments out of range."""
+    if context_update not in CONTEXT_UPDATES:
+        raise ValueError(f"context_update must be one of {CONTEXT_UPDATES}, got {context_update!r}")
+    for name, value in (
+        ("episodes_per_task", episodes_per_task),
+        ("task_batch_size", task_batch_size),
+        ("context_batch_size", context_batch_size),
+        ("context_capacity", 1 if context_capacity is None else context_capacity),
+    ):
+        if int(value) < 1:
+            raise ValueError(f"{name} must be >= 1, got {value}")
+    if batch_size < task_batch_size:
+        raise ValueError(f"batch_size ({batch_size}) must be >= task_batch_size ({task_batch_size})")
+
+
+class MetaRLAlgorithm:
+    """Shared meta-RL machinery of an SB3 off-policy algorithm (see the module docstring).
+
+    :param policy: the policy (or an env id: then ``"MlpPolicy"`` and that env)
+    :param env: the training env, an env id, or ``None``
+    :param episodes_per_task: episodes of one visit to a training task
+    :param context_update: ``"episode"`` or ``"step"`` (see :class:`TaskPosterior`)
+    :param task_batch_size: tasks per gradient step
+    :param context_batch_size: context transitions per task per gradient step
+    :param context_capacity: transitions kept per task in the context buffer ``B_C`` (``None``: a whole visit,
+        ``episodes_per_task`` times the env's episode length)
+    :param require_tasks: ``ValueError`` unless the env has the task API
+    :param replay_buffer_class: must be ``None`` or :class:`MultiTaskReplayBuffer`
+    :param _init_setup_model: build the networks now
+    :param algorithm_kwargs: the SB3 algorithm's own arguments
+    """
+
+    policy: Any
+    env: VecEnv | None
+    n_envs: int
+    seed: int | None
+    device: th.device
+    replay_buffer: MultiTaskReplayBuffer
+    replay_buffer_kwargs: dict[str, Any]
+    _last_obs: Any
+    _vec_normalize_env: Any
+    policy_aliases: dict[str, Any]
+
+    def __init__(
+        self,
+        policy: Any,
+        env: Any,
+        *,
+        episodes_per_task: int,
+        context_update: str,
+        task_batch_size: int,
+        context_batch_size: int,
+        context_capacity: int | None,
+        require_tasks: bool,
+        replay_buffer_class: type | None = None,
+        _init_setup_model: bool = True,
+        **algorithm_kwargs: Any,
+    ) -> None:
+        if env is None and isinstance(policy, str) and policy not in self.policy_aliases:
+            policy, env = "MlpPolicy", policy  # Algo("MultiTaskCheetahVel-v0")
+        name = type(self).__name__
+        if replay_buffer_class not in (None, MultiTaskReplayBuffer):
+            raise ValueError(f"{name} needs MultiTaskReplayBuffer (per-task buffers), got {replay_buffer_class}")
+        check_meta_arguments(
+            episodes_per_task,
+            context_update,
+            task_batch_size,
+            context_batch_size,
+            context_capacity,
+            algorithm_kwargs.get("batch_size", 256),
+        )
+        env = maybe_make_env(env, algorithm_kwargs.get("verbose", 0))
+        if env is not None:
+            check_flat_box(env.observation_space, name)
+            check_flat_box(env.action_space, name, "action")
+        super().__init__(  # type: ignore[call-arg]
+            policy, env, replay_buffer_class=MultiTaskReplayBuffer, _init_setup_model=False, **algorithm_kwargs
+        )
+        self.episodes_per_task = int(episodes_per_task)
+        self.context_update = context_update
+        self.task_batch_size = int(task_batch_size)
+        self.context_batch_size = int(context_batch_size)
+        episode_length = episode_length_of(self.env) or DEFAULT_EPISODE_LENGTH
+        self.context_capacity = int(context_capacity or self.episodes_per_task * episode_length)
+        #: training tasks (``None``: a single-task env without the task API)
+        self.train_tasks: list[Task] | None = train_tasks_of(self.env, require=require_tasks)
+        if _init_setup_model:
+            self._setup_model()
+
+    # ----- set-up --------------------------------------------------------------------------------------------------
+    def _setup_model(self) -> None:
+        if self.train_tasks is not None:  # after load() they come back from JSON, with lists for tuples
+            self.train_tasks = [canonical_task(task) for task in self.train_tasks]
+        # independent streams: the buffer's is spawned from the seed; the schedule's is default_rng(seed) itself, the
+        # stream with which every learning test and benchmark so far was measured (see docs/pointnav_investigation.md:
+        # short PointNav runs diverge in about half of the seeds with other schedule streams)
+        buffer_seed, schedule_seed = np.random.SeedSequence(self.seed).spawn(1)[0], self.seed
+        self.replay_buffer_kwargs = {
+            **self.replay_buffer_kwargs,
+            "tasks": self.train_tasks,
+            "context_capacity": self.context_capacity,
+            "seed": buffer_seed,
+        }
+        self._before_networks()
+        super()._setup_model()  # type: ignore[misc]
+        self._after_networks()
+        if getattr(self, "task_schedule", None) is None:  # load() restores the saved schedule and its generator
+            n_tasks = len(self.train_tasks) if self.train_tasks else 1
+            self.task_schedule = TaskSchedule(n_tasks, self.episodes_per_task, schedule_seed)
+        self.task_posterior = TaskPosterior(self.n_envs, self.z_c_dim, self.context_update, self.device)
+
+    def _before_networks(self) -> None:
+        """Hook: adjust the policy kwargs (or anything SB3's ``_setup_model`` reads) before the networks exist."""
+
+    def _after_networks(self) -> None:
+        """Hook: build what needs the networks (DTS-Infer: its meta-parameters)."""
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "task_posterior"]  # type: ignore[misc]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, tensors = super()._get_torch_save_params()  # type: ignore[misc]
+        state_dicts += [f"{name}.optimizer" for name in self._extra_optimized_modules()]
+        return state_dicts, tensors
+
+    def _extra_optimized_modules(self) -> list[str]:
+        """Dotted names of the modules besides SB3's with an optimizer of their own (saved with the model)."""
+        return ["policy.task_encoder"] if self.uses_task_inference else []
+
+    @property
+    def uses_task_inference(self) -> bool:
+        return self.policy.task_encoder is not None
+
+    @property
+    def z_c_dim(self) -> int:
+        """Size of ``z_c`` (0 without task inference)."""
+        return self.policy.z_c_dim
+
+    def learn(
+        self: SelfMetaRLAlgorithm,
+        total_timesteps: int = DEFAULT_TOTAL_TIMESTEPS,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str | None = None,
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfMetaRLAlgorithm:
+        """Train for ``total_timesteps`` env steps (default: the paper's 1M); see SB3's ``learn``.
+
+        The task schedule (:class:`MetaTaskCallback`) is attached in front of ``callback``. Each call starts every
+        env on a fresh visit (running episodes are cut short), with the posterior at the prior. ``tb_log_name``
+        defaults to the class name.
+        """
+        assert self.env is not None, "learn() needs an env: pass env= to the constructor or to load()"
+        self.reset_task_inference(self.env.num_envs)
+        return super().learn(  # type: ignore[misc]
+            total_timesteps,
+            callback=CallbackList([MetaTaskCallback(), *self._user_callbacks(callback)]),
+            log_interval=log_interval,
+            tb_log_name=type(self).__name__ if tb_log_name is None else tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    @staticmethod
+    def _user_callbacks(callback: MaybeCallback) -> list[BaseCallback]:
+        if callback is None:
+            return []
+        if isinstance(callback, list):
+            return list(callback)
+        return [callback if isinstance(callback, BaseCallback) else ConvertCallback(callback)]
+
+    # ----- acting: the posterior glue of the schedule and of adaptation ------------------------------------------
+    def visit_phase(self, visit_episode: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """How the episodes of a task visit collect data, by their index inside the visit.
+
+        :param visit_episode: index of each running episode inside its visit (0 .. ``episodes_per_task - 1``)
+        :return: ``(acts_on_prior, collects_context)``: whether the episode acts on a prior sample (instead of the
+            posterior of the visit's context so far), and whether its transitions enter the context buffer and the
+            posterior. Default: every episode acts on the posterior and collects context
+        """
+        return np.zeros(len(visit_episode), dtype=bool), np.ones(len(visit_episode), dtype=bool)
+
+    def end_task_visit(self, env_index: int, task_id: int) -> None:
+        """Hook of the outer loop: environment ``env_index`` finished its visit of training task ``task_id``."""
+
+    def clear_contexts(self, task_ids: np.ndarray) -> None:
+        self.replay_buffer.clear_context(task_ids)
+
+    def restart_episodes(self) -> None:
+        """Reset the training env (scheduled tasks take effect) and SB3's record of the last observation."""
+        assert self.env is not None
+        self._last_obs = self.env.reset()
+        self._last_episode_starts = np.ones((self.env.num_envs,), dtype=bool)
+        if self._vec_normalize_env is not None:
+            self._last_original_obs = self._vec_normalize_env.get_original_obs()
+
+    def reset_task_inference(self, n_envs: int) -> None:
+        """A fresh :attr:`task_posterior` for ``n_envs`` environments, all at the prior."""
+        self.task_posterior = TaskPosterior(n_envs, self.z_c_dim, self.context_update, self.device)
+
+    def reset_posterior(self, env_indices: Sequence[int] | np.ndarray | None = None) -> None:
+        """Forget the context of the given environments (all by default)."""
+        self.task_posterior.reset(env_indices)
+
+    def reset_task(self) -> None:
+        """Back to the prior: forget every context and let ``predict()`` act on the prior mean."""
+        self.reset_posterior()
+        self.policy.reset_task_latent()
+
+    def start_episodes(
+        self, env_indices: Sequence[int] | np.ndarray, from_prior: np.ndarray | None = None, sample: bool = True
+    ) -> None:
+        """New episodes: freeze the posterior they start from and draw their sampling noise (see
+        :meth:`TaskPosterior.start_episode`)."""
+        self.task_posterior.start_episode(env_indices, sample=sample, from_prior=from_prior)
+
+    def refresh_acting_latent(self) -> None:
+        """Let the policy act on the posterior's current ``z_c`` (one row per environment)."""
+        if self.uses_task_inference:
+            self.policy.set_task_latent(self.task_posterior.latent())
+
+    def posterior(self) -> tuple[th.Tensor, th.Tensor]:
+        """Mean and variance of each environment's current posterior ``q(z_c | c)``."""
+        return self.task_posterior.distribution()
+
+    def posterior_means(self) -> np.ndarray:
+        return self.task_posterior.distribution()[0].cpu().numpy()
+
+    @contextmanager
+    def separate_task_inference(self) -> Iterator[None]:
+        """Inside, the posterior and the acting ``z_c`` are copies: adaptation leaves training's untouched."""
+        posterior, task_latent = self.task_posterior.copy(), self.policy.task_latent.clone()
+        try:
+            yield
+        finally:
+            self.task_posterior = posterior
+            self.policy.set_task_latent(task_latent)
+
+    @th.no_grad()
+    def observe_transitions(
+        self,
+        actions: np.ndarray,
+        new_obs: np.ndarray,
+        rewards: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+        env_mask: np.ndarray | None = None,
+    ) -> None:
+        """Multiply the factors of the transitions ``(self._last_obs, actions, rewards, next obs)`` into the posteriors.
+
+        ``actions`` are the buffer (scaled) actions; the next observation of an ended episode is its terminal one.
+
+        :param env_mask: the environments whose transitions count (default: all)
+        """
+        if not self.uses_task_inference:
+            return
+        active = np.ones(len(dones), dtype=bool) if env_mask is None else np.asarray(env_mask, dtype=bool)
+        if not active.any():
+            return
+        next_obs = np.array(new_obs, dtype=np.float32, copy=True)
+        for env_index in np.flatnonzero(dones):
+            terminal = infos[env_index].get("terminal_observation")
+            if terminal is not None:
+                next_obs[env_index] = (
+                    self._vec_normalize_env.normalize_obs(terminal) if self._vec_normalize_env is not None else terminal
+                )
+        self.observe_context(self._last_obs, actions, rewards, next_obs, np.flatnonzero(active))
+
+    @th.no_grad()
+    def observe_context(
+        self, obs: Any, actions: Any, rewards: Any, next_obs: Any, env_indices: np.ndarray | None = None
+    ) -> None:
+        """Multiply the factors of transitions ``(s, a, r, s')`` (one row per environment, buffer-scaled actions) into
+        the posteriors of ``env_indices`` (all by default; the rows are those of every environment)."""
+        if not self.uses_task_inference:
+            return
+        parts = [th.as_tensor(np.asarray(part), dtype=th.float32, device=self.device) for part in (obs, actions)]
+        n_rows = len(parts[0])
+        rows = context_rows(
+            parts[0].reshape(n_rows, -1),
+            parts[1].reshape(n_rows, -1),
+            th.as_tensor(np.asarray(rewards), dtype=th.float32, device=self.device).reshape(n_rows),
+            th.as_tensor(np.asarray(next_obs), dtype=th.float32, device=self.device).reshape(n_rows, -1),
+        )
+        if env_indices is not None:
+            rows = rows[th.as_tensor(np.asarray(env_indices), dtype=th.long, device=self.device)]
+        self.task_posterior.observe(*self.policy.task_encoder(rows), env_indices)
+
+    # ----- adaptation (meta-test) ----------------------------------------------------------------------------------
+    def run_adaptation_episodes(
+        self, env: VecEnv, tasks: Sequence[Task | None], n_episodes: int, deterministic: bool, sample_latent: bool
+    ) -> np.ndarray:
+        """See :func:`~sb3_dtsinfer.common.adaptation.run_posterior_episodes` (the posteriors are left in
+        :attr:`task_posterior`)."""
+        return run_posterior_episodes(self, env, tasks, n_episodes, deterministic, sample_latent)
+
+    def adapt(
+        self,
+        env: gym.Env | VecEnv,
+        n_episodes: int = 2,
+        task: Task | None = None,
+        deterministic: bool = False,
+        sample_latent: bool = True,
+    ) -> np.ndarray:
+        """Adapt to a task: run episodes on it from the prior, keep all their transitions as context.
+
+        Afterwards ``predict()`` acts on the mean of the posterior over every collected transition (of all sub-envs
+        of a VecEnv) until :meth:`reset_task` or the next ``learn()``. Works on a freshly loaded model.
+
+        :param env: a plain env or a VecEnv with the task API (wrappers such as the noise models are fine)
+        :param n_episodes: episodes to run, one after another, with the posterior carried over
+        :param task: the task to adapt to (default: the env's current task)
+        :param deterministic: deterministic actions while adapting
+        :param sample_latent: explore by posterior sampling (PEARL: ``z_c = mean + std * eps``, a fresh ``eps`` per
+            episode, the first episode on a prior sample); ``False``: act on the posterior mean. From the fixed start
+            state of PointNav the prior mean gives the same first trajectory for every task, which may leave the
+            task ambiguous
+        :return: ``(n_episodes,)`` episode returns (averaged over the sub-envs of a VecEnv)
+        """
+        if n_episodes < 1:
+            raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
+        vec_env = as_vec_env(env)
+        tasks = [task] * vec_env.num_envs
+        returns = self.run_adaptation_episodes(vec_env, tasks, n_episodes, deterministic, sample_latent)
+        self.task_posterior = self.task_posterior.combined()
+        self.refresh_acting_latent()
+        return returns.mean(axis=0)
+
+    # ----- training ------------------------------------------------------------------------------------------------
+    def sample_meta_batch(self, batch_size: int) -> tuple[np.ndarray, int, TaskBatch]:
+        """A meta-batch: ``task_batch_size`` tasks (at most ``batch_size``) with ``batch_size // n_tasks`` RL
+        transitions each.
+
+        :return: ``(task_ids, per_task, batch)``
+        """
+        n_tasks = min(self.task_batch_size, batch_size)
+        per_task = batch_size // n_tasks
+        task_ids = self.replay_buffer.sample_tasks(n_tasks)
+        return task_ids, per_task, self.replay_buffer.sample_task_batch(task_ids, per_task, self._vec_normalize_env)
+
+    def infer_batch_task_latent(self, task_ids: np.ndarray) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """Eq. (1): ``z_c ~ q(z_c | c)`` per task from a context batch of its buffer ``B_C``, with the KL and std.
+
+        With ``context_update="step"`` each task's context keeps a uniformly random number (0 to
+        ``context_batch_size``) of its transitions, so the critic learns from the posteriors seen inside an episode.
+
+        :return: ``(z_c, KL to the prior per task, mean posterior std)``; ``z_c`` is ``(n_tasks, z_c_dim)``, with the
+            gradient into the encoder
+        """
+        n_tasks = len(task_ids)
+        if not self.uses_task_inference:
+            empty = th.zeros(n_tasks, 0, device=self.device)
+            return empty, th.zeros(n_tasks, device=self.device), th.zeros((), device=self.device)
+        context = self.replay_buffer.sample_context(task_ids, self.context_batch_size, self._vec_normalize_env)
+        rows = context_rows(context.observations, context.actions, context.rewards, context.next_observations)
+        weights = None
+        if self.context_update == "step":
+            sizes = th.randint(0, self.context_batch_size + 1, (n_tasks, 1), device=self.device)
+            weights = (th.arange(self.context_batch_size, device=self.device) < sizes).float()
+        mean, variance = self.policy.task_encoder.posterior(rows, weights)
+        z_c = mean + variance.sqrt() * th.randn_like(mean)
+        return z_c, kl_to_standard_normal(mean, variance), variance.sqrt().mean()
+
+    def _critic_side_modules(self) -> list[th.nn.Module]:
+        """The modules stepped together with the critics on the critic loss (plus their own losses): the critics and
+        Encoder1, whose gradient comes through ``z_c``."""
+        modules = [self.critic, self.policy.task_encoder]  # type: ignore[attr-defined]
+        return [module for module in modules if module is not None]
+
+    def _optimizers(self) -> list[th.optim.Optimizer]:
+        """Every optimizer of a gradient step (their learning rates follow the schedule)."""
+        return [self.actor.optimizer, *(module.optimizer for module in self._critic_side_modules())]  # type: ignore
+
+    def step_critic_side(self, loss: th.Tensor) -> None:
+        """One optimizer step of every critic-side module (:meth:`_critic_side_modules`) on ``loss``."""
+        optimizers = [module.optimizer for module in self._critic_side_modules()]
+        for optimizer in optimizers:
+            optimizer.zero_grad()
+        loss.backward()
+        for optimizer in optimizers:
+            optimizer.step()
+
+    def _record_train_logs(self, sums: dict[str, th.Tensor], counts: dict[str, int]) -> None:
+        """Log ``train/<key>`` = ``sums[key] / counts[key]`` for every key with a count (one device sync)."""
+        values = {key: value.item() for key, value in sums.items()}
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")  # type: ignore[attr-defined]
+        for key, count in counts.items():
+            if count:
+                self.logger.record(f"train/{key}", values[key] / count)  # type: ignore[attr-defined]

@@ -1,0 +1,65 @@
+"""Small helpers for the environments of a meta-RL algorithm: vectorising, task scheduling, space checks."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import gymnasium as gym
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+
+from sb3_dtsinfer.envs.base import Task, canonical_task
+
+
+def as_vec_env(env: gym.Env | VecEnv) -> VecEnv:
+    """``env`` itself if it is a VecEnv, else ``env`` in a one-env ``DummyVecEnv``."""
+    return env if isinstance(env, VecEnv) else DummyVecEnv([lambda: env])
+
+
+def set_tasks(env: VecEnv, tasks: Sequence[Task | None]) -> None:
+    """Schedule ``tasks[i]`` on sub-env ``i`` (effective at its next reset; ``None`` keeps its task)."""
+    for env_index, task in enumerate(tasks):
+        if task is not None:
+            env.env_method("set_task", task, indices=[env_index])
+
+
+def check_flat_box(space: spaces.Space, owner: str, what: str = "observation") -> None:
+    """``ValueError`` unless ``space`` is a 1-D ``Box`` (the only observations and actions the meta-RL code takes).
+
+    :param space: the space to check
+    :param owner: who needs it, for the message (``"DTSInfer"``, ``"MultiTaskReplayBuffer"``, ...)
+    :param what: ``"observation"`` or ``"action"``
+    """
+    if not isinstance(space, spaces.Box) or len(space.shape) != 1:
+        raise ValueError(f"{owner} needs a 1-D Box {what} space, got {space}")
+
+
+def train_tasks_of(env: VecEnv | None, require: bool) -> list[Task] | None:
+    """The training tasks of a vectorised env with the task API, or ``None`` for a single-task env.
+
+    :param env: the (vectorised) training env
+    :param require: raise ``ValueError`` when the env has no task API
+    """
+    if env is None:
+        return None
+    try:
+        tasks = env.get_attr("train_tasks", indices=[0])[0]
+    except AttributeError:
+        tasks = None
+    if tasks is None and require:
+        raise ValueError(
+            "use_task_inference=True needs a multi-task env with the task API (train_tasks, set_task, info['task']), "
+            "such as the sb3_dtsinfer.envs families; pass use_task_inference=False to train on a single-task env"
+        )
+    return [canonical_task(task) for task in tasks] if tasks is not None else None
+
+
+def episode_length_of(env: VecEnv | None) -> int | None:
+    """The time limit of the env's episodes (``max_episode_steps`` of its spec), or ``None`` when it has none."""
+    if env is None:
+        return None
+    try:
+        spec = env.get_attr("spec", indices=[0])[0]
+    except AttributeError:
+        return None
+    return None if spec is None or spec.max_episode_steps is None else int(spec.max_episode_steps)

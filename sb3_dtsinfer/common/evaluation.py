@@ -1,0 +1,236 @@
+"""Meta-test evaluation: returns by episode on held-out tasks, the task read-out of ``z_c``, and the callback.
+
+:func:`evaluate_adaptation` follows PEARL's evaluation protocol on any agent of :mod:`~sb3_dtsinfer.common.adaptation`
+(DTSInfer, PEARL, or a baseline without task inference): for each task, start from the prior and run ``n_episodes``
+episodes one after another on it. :class:`MetaEvalCallback` runs it during training, in the manner of SB3's
+``EvalCallback``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_dtsinfer.common.adaptation import adaptation_agent
+from sb3_dtsinfer.common.env_utils import as_vec_env
+from sb3_dtsinfer.envs.base import Task
+
+
+@dataclass
+class AdaptationResult:
+    """Returns of :func:`evaluate_adaptation`.
+
+    :ivar returns: ``(n_tasks, n_episodes)`` episode returns, averaged over repeats
+    :ivar tasks: the evaluated tasks, in row order
+    :ivar all_returns: ``(n_repeats, n_tasks, n_episodes)`` before averaging
+    :ivar latents: ``(n_repeats, n_tasks, z_c_dim)`` posterior means after the last episode
+    """
+
+    returns: np.ndarray
+    tasks: list[Task]
+    all_returns: np.ndarray
+    latents: np.ndarray = field(repr=False)
+
+    @property
+    def mean(self) -> np.ndarray:
+        """Mean return per episode index (over tasks)."""
+        return self.returns.mean(axis=0)
+
+    @property
+    def std(self) -> np.ndarray:
+        """Standard deviation of the return per episode index (over tasks)."""
+        return self.returns.std(axis=0)
+
+    def summary(self) -> dict[str, list[float]]:
+        """``{"mean": [...], "std": [...]}`` per episode index."""
+        return {"mean": self.mean.tolist(), "std": self.std.tolist()}
+
+
+def evaluate_adaptation(
+    model: BaseAlgorithm,
+    env: gym.Env | VecEnv,
+    n_episodes: int = 3,
+    tasks: list[Task] | None = None,
+    deterministic: bool = True,
+    n_repeats: int = 1,
+    sample_latent: bool = True,
+) -> AdaptationResult:
+    """Meta-test returns by episode index on each task, starting from the prior (PEARL's protocol).
+
+    :param model: a trained (or loaded) meta-RL model, or a baseline without task inference (see :class:`EpisodicAgent`)
+    :param env: a plain env or a VecEnv (wrappers such as the noise models are fine); sub-envs run tasks in parallel
+    :param n_episodes: episodes per task, run one after another with the posterior carried over
+    :param tasks: the tasks (default: the env's ``test_tasks``)
+    :param deterministic: deterministic actions
+    :param n_repeats: repetitions of the whole protocol (returns are averaged)
+    :param sample_latent: act on a posterior sample ``z_c = mean + std * eps`` (one ``eps`` per episode, PEARL's
+        posterior sampling); ``False``: on the posterior mean
+    :return: an :class:`AdaptationResult`; the model's own posteriors and ``z_c`` are left as they were
+    """
+    if n_episodes < 1 or n_repeats < 1:
+        raise ValueError(f"n_episodes and n_repeats must be >= 1, got {n_episodes} and {n_repeats}")
+    vec_env = as_vec_env(env)
+    if tasks is None:
+        tasks = vec_env.get_attr("test_tasks", indices=[0])[0]
+    tasks = [dict(task) for task in tasks]
+    n_envs = vec_env.num_envs
+    agent = adaptation_agent(model)
+    all_returns, latents = [], []
+    with agent.separate_task_inference():
+        for _ in range(n_repeats):
+            repeat_returns, repeat_latents = [], []
+            for start in range(0, len(tasks), n_envs):
+                group: list[Task | None] = list(tasks[start : start + n_envs])
+                returns = agent.run_adaptation_episodes(vec_env, group, n_episodes, deterministic, sample_latent)
+                latent = agent.posterior_means()
+                repeat_returns.append(returns[: len(group)])
+                repeat_latents.append(latent[: len(group)])
+            all_returns.append(np.concatenate(repeat_returns))
+            latents.append(np.concatenate(repeat_latents))
+    stacked = np.stack(all_returns)
+    return AdaptationResult(stacked.mean(axis=0), tasks, stacked, np.stack(latents))
+
+
+def task_readout_r2(latents: np.ndarray, task_arrays: np.ndarray, n_neighbors: int = 3) -> float:
+    """How well the task can be read back from ``z_c``: leave-one-out R^2 of a nearest-neighbour read-out.
+
+    Each task's parameters are predicted as the mean of those of the ``n_neighbors`` tasks whose latents are nearest
+    to its own. Unlike a linear fit it makes no assumption on how the encoder lays the tasks out (learned codes are
+    often curved: on PointNav they carry ``|goal|^2`` as well as the goal), and it cannot overfit few tasks.
+
+    :param latents: ``(n_tasks, z_c_dim)`` posterior means
+    :param task_arrays: ``(n_tasks, task_dim)`` task parameters
+    :param n_neighbors: neighbours averaged per prediction (``< n_tasks``)
+    :return: ``1 - SSE / SST`` over the held-out predictions (1: perfect, <= 0: no information)
+    """
+    latents = np.asarray(latents, dtype=np.float64)
+    task_arrays = np.asarray(task_arrays, dtype=np.float64)
+    if not 1 <= n_neighbors < len(latents):
+        raise ValueError(f"n_neighbors must be in [1, n_tasks - 1] = [1, {len(latents) - 1}], got {n_neighbors}")
+    distances = np.square(latents[:, None, :] - latents[None, :, :]).sum(axis=-1)
+    np.fill_diagonal(distances, np.inf)
+    neighbours = np.argsort(distances, axis=1)[:, :n_neighbors]
+    predictions = task_arrays[neighbours].mean(axis=1)
+    residual = np.sum((task_arrays - predictions) ** 2)
+    total = np.sum((task_arrays - task_arrays.mean(axis=0)) ** 2)
+    return float(1.0 - residual / total)
+
+
+def class_by_name(dotted_name: str) -> type:
+    """The class ``package.module.Class`` named by ``dotted_name``."""
+    module_name, _, class_name = dotted_name.rpartition(".")
+    if not module_name:
+        raise ValueError(f"Expected a dotted class name such as sb3_dtsinfer.envs.RL2Wrapper, got {dotted_name!r}")
+    return getattr(importlib.import_module(module_name), class_name)
+
+
+class MetaEvalCallback(BaseCallback):
+    """Meta-test evaluation during training, in the manner of SB3's ``EvalCallback``.
+
+    Every ``eval_freq`` calls it runs :func:`evaluate_adaptation` on ``n_tasks`` test tasks of ``eval_env``, logs
+    ``meta_eval/return_ep1`` .. ``return_ep<n_episodes>`` (and ``meta_eval/task_readout_r2``, how well the tasks can
+    be read back from the final posteriors), keeps the model with the best return of the last adaptation episode in
+    ``best_model_save_path/best_model.zip`` and writes ``log_path/evaluations.npz`` (``timesteps``, ``results``:
+    ``(n_evaluations, n_tasks, n_episodes)``, ``tasks``: the tasks' parameters). It can be named in a Zoo YAML
+    ``callback:`` entry with an env id as ``eval_env``.
+
+    :param eval_env: an env, a VecEnv or an env id with the task API (``test_tasks``)
+    :param env_wrapper: with an env id: the dotted name of a wrapper class to put around it (for RL^2:
+        ``sb3_dtsinfer.envs.RL2Wrapper``, as the Zoo's ``env_wrapper``)
+    :param eval_freq: evaluate every this many calls (env steps per sub-env); ``<= 0``: never
+    :param n_episodes: adaptation episodes per task
+    :param n_tasks: the first ``n_tasks`` test tasks (``None``: all)
+    :param deterministic: deterministic actions
+    :param sample_latent: posterior sampling while adapting (see :func:`evaluate_adaptation`)
+    :param best_model_save_path: folder of ``best_model.zip`` (``None``: not saved)
+    :param log_path: folder of ``evaluations.npz`` (``None``: not written)
+    :param verbose: 1: print each evaluation
+    """
+
+    def __init__(
+        self,
+        eval_env: gym.Env | VecEnv | str,
+        env_wrapper: str | None = None,
+        eval_freq: int = 10_000,
+        n_episodes: int = 3,
+        n_tasks: int | None = None,
+        deterministic: bool = True,
+        sample_latent: bool = True,
+        best_model_save_path: str | None = None,
+        log_path: str | None = None,
+        verbose: int = 1,
+    ) -> None:
+        super().__init__(verbose)
+        if isinstance(eval_env, str):
+            eval_env = gym.make(eval_env)
+            if env_wrapper is not None:
+                eval_env = class_by_name(env_wrapper)(eval_env)
+        elif env_wrapper is not None:
+            raise ValueError("env_wrapper applies to an env id only: wrap the env yourself")
+        self.eval_env = as_vec_env(eval_env)
+        if n_episodes < 1:
+            raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
+        self.tasks = [dict(task) for task in self.eval_env.get_attr("test_tasks", indices=[0])[0][:n_tasks]]
+        if not self.tasks:
+            raise ValueError("MetaEvalCallback needs at least one test task")
+        self.task_arrays = np.array(
+            [self.eval_env.env_method("task_to_array", task, indices=[0])[0] for task in self.tasks]
+        )
+        self.eval_freq = eval_freq
+        self.n_episodes = n_episodes
+        self.deterministic = deterministic
+        self.sample_latent = sample_latent
+        self.best_model_save_path = best_model_save_path
+        self.log_path = log_path
+        self.best_final_return = -np.inf
+        self.evaluations_timesteps: list[int] = []
+        self.evaluations_results: list[np.ndarray] = []
+
+    def _init_callback(self) -> None:
+        for folder in (self.best_model_save_path, self.log_path):
+            if folder is not None:
+                os.makedirs(folder, exist_ok=True)
+
+    def _on_step(self) -> bool:
+        if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+            self.evaluate()
+        return True
+
+    def evaluate(self) -> AdaptationResult:
+        """Run one meta-test evaluation now, log it, save the best model and the evaluations."""
+        result = evaluate_adaptation(
+            self.model,
+            self.eval_env,
+            n_episodes=self.n_episodes,
+            tasks=self.tasks,
+            deterministic=self.deterministic,
+            sample_latent=self.sample_latent,
+        )
+        for episode, value in enumerate(result.mean, start=1):
+            self.logger.record(f"meta_eval/return_ep{episode}", float(value))
+        if result.latents.shape[-1] and len(self.tasks) > 3:
+            self.logger.record("meta_eval/task_readout_r2", task_readout_r2(result.latents[0], self.task_arrays))
+        self.evaluations_timesteps.append(self.num_timesteps)
+        self.evaluations_results.append(result.returns)
+        if self.log_path is not None:
+            np.savez(
+                os.path.join(self.log_path, "evaluations.npz"),
+                timesteps=np.array(self.evaluations_timesteps),
+                results=np.array(self.evaluations_results),
+                tasks=self.task_arrays,
+            )
+        final_return = float(result.mean[-1])
+        if self.verbose:
+            print(f"meta-eval at {self.num_timesteps} steps: return by episode {np.round(result.mean, 2).tolist()}")
+        if final_return > self.best_final_return:
+            self.best_final_return = final_return
+            if self.best_model_save_path is not None:
+                self.model.save(os.path.join(self.best_model_save_path, "best_model"))
+        return result

@@ -1,0 +1,139 @@
+"""The acting task posterior: the ``z_c`` the policy acts on, per environment (eq. 1, PEARL's posterior sampling).
+
+:class:`TaskPosterior` is the one object that holds the posterior an agent acts on while it collects data, is
+evaluated or adapts. Per environment it keeps
+
+- the running product of the unit prior and the factors of every context transition observed so far, as its natural
+  parameters (summed precisions and precision-weighted means): adding a transition costs one encoder pass, forgetting
+  the context is zeroing;
+- the posterior frozen at the start of the running episode and the episode's sampling noise ``eps ~ N(0, I)``.
+
+The acting latent is ``z_c = mean + std * eps``: of the frozen posterior with ``context_update="episode"`` (PEARL,
+re-inferred between episodes) or of the running one with ``"step"`` (the paper's ``z_ct``).
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+
+import numpy as np
+import torch as th
+
+from sb3_dtsinfer.common.task_encoder import gaussian_from_natural
+
+CONTEXT_UPDATES = ("episode", "step")
+EnvIndices = Sequence[int] | np.ndarray | th.Tensor | None
+
+
+class TaskPosterior:
+    """Running task posteriors ``q(z_c | c)`` of several environments, and the latent each one acts on.
+
+    :param n_envs: number of environments
+    :param latent_dim: size of ``z_c`` (0: an agent without task inference; every method is then a no-op)
+    :param context_update: ``"episode"``: act on the posterior frozen at the episode start; ``"step"``: on the
+        running one
+    :param device: torch device of the state
+    """
+
+    def __init__(
+        self, n_envs: int, latent_dim: int, context_update: str = "episode", device: th.device | str = "cpu"
+    ) -> None:
+        if context_update not in CONTEXT_UPDATES:
+            raise ValueError(f"context_update must be one of {CONTEXT_UPDATES}, got {context_update!r}")
+        self.context_update = context_update
+        self.precision_sum = th.zeros(n_envs, latent_dim, device=device)
+        self.weighted_mean_sum = th.zeros(n_envs, latent_dim, device=device)
+        self.n_transitions = th.zeros(n_envs, dtype=th.long, device=device)
+        self.episode_mean = th.zeros(n_envs, latent_dim, device=device)
+        self.episode_variance = th.ones(n_envs, latent_dim, device=device)
+        self.noise = th.zeros(n_envs, latent_dim, device=device)
+
+    @property
+    def n_envs(self) -> int:
+        return self.precision_sum.shape[0]
+
+    @property
+    def latent_dim(self) -> int:
+        return self.precision_sum.shape[1]
+
+    @property
+    def device(self) -> th.device:
+        return self.precision_sum.device
+
+    def _index(self, env_indices: EnvIndices) -> slice | th.Tensor:
+        if env_indices is None:
+            return slice(None)
+        return th.as_tensor(np.asarray(env_indices), dtype=th.long, device=self.device)
+
+    def reset(self, env_indices: EnvIndices = None) -> None:
+        """Forget the context of the given environments (all by default): back to the prior, no sampling noise."""
+        index = self._index(env_indices)
+        for tensor in (self.precision_sum, self.weighted_mean_sum, self.n_transitions, self.episode_mean, self.noise):
+            tensor[index] = 0
+        self.episode_variance[index] = 1.0
+
+    def observe(self, means: th.Tensor, variances: th.Tensor, env_indices: EnvIndices = None) -> None:
+        """Multiply one factor ``N(means[i], variances[i])`` into each selected environment's posterior.
+
+        :param means: ``(n, latent_dim)`` factor means, one row per selected environment
+        :param variances: ``(n, latent_dim)`` factor variances
+        :param env_indices: the ``n`` environments (all, in order, by default)
+        """
+        index = self._index(env_indices)
+        precisions = 1.0 / variances
+        self.precision_sum[index] += precisions
+        self.weighted_mean_sum[index] += means * precisions
+        self.n_transitions[index] += 1
+
+    def distribution(self) -> tuple[th.Tensor, th.Tensor]:
+        """Running posterior mean and variance of every environment, each ``(n_envs, latent_dim)``."""
+        return gaussian_from_natural(self.precision_sum, self.weighted_mean_sum)
+
+    def start_episode(
+        self, env_indices: EnvIndices = None, sample: bool = True, from_prior: np.ndarray | None = None
+    ) -> None:
+        """New episodes: freeze the posterior they start from and draw their sampling noise ``eps``.
+
+        :param env_indices: the environments whose episode starts (all by default)
+        :param sample: act on ``mean + std * eps`` (posterior sampling); ``False``: on the mean
+        :param from_prior: per selected environment, act on the prior instead of the posterior (default: none)
+        """
+        index = self._index(env_indices)
+        mean, variance = self.distribution()
+        mean, variance = mean[index], variance[index]
+        if from_prior is not None:
+            prior = th.as_tensor(np.asarray(from_prior), dtype=th.bool, device=self.device).unsqueeze(-1)
+            mean, variance = mean.masked_fill(prior, 0.0), variance.masked_fill(prior, 1.0)
+        self.episode_mean[index] = mean
+        self.episode_variance[index] = variance
+        self.noise[index] = th.randn_like(mean) if sample else th.zeros_like(mean)
+
+    def latent(self) -> th.Tensor:
+        """The ``z_c`` every environment acts on now: ``(n_envs, latent_dim)``."""
+        if self.context_update == "step":
+            mean, variance = self.distribution()
+        else:
+            mean, variance = self.episode_mean, self.episode_variance
+        return mean + variance.sqrt() * self.noise
+
+    def combined(self) -> TaskPosterior:
+        """One posterior over the contexts of all environments (their factors multiplied together), acting on its
+        mean."""
+        merged = TaskPosterior(1, self.latent_dim, self.context_update, self.device)
+        merged.precision_sum[0] = self.precision_sum.sum(dim=0)
+        merged.weighted_mean_sum[0] = self.weighted_mean_sum.sum(dim=0)
+        merged.n_transitions[0] = self.n_transitions.sum()
+        merged.start_episode(sample=False)
+        return merged
+
+    def copy(self) -> TaskPosterior:
+        """An independent copy (for evaluation or adaptation that must not touch training's posterior)."""
+        return copy.deepcopy(self)
+
+    def to(self, device: th.device | str) -> TaskPosterior:
+        """Move the state to ``device`` (in place); returns ``self``."""
+        for name, tensor in vars(self).items():
+            if isinstance(tensor, th.Tensor):
+                setattr(self, name, tensor.to(device))
+        return self

@@ -1,0 +1,164 @@
+"""The task schedule of meta-training: which training task each environment visits, and when a visit ends.
+
+A *visit* is ``episodes_per_task`` consecutive episodes of one training task on one environment (PEARL's data
+collection for one sampled task; the inner loop of the paper's Algorithm 1). :class:`TaskSchedule` owns the
+schedule's random generator (saved with the model, so a resumed run continues the task sequence) and the per-env
+state; :class:`MetaTaskCallback` drives it during ``learn()``:
+
+- a visit always moves to a task other than the one just visited, and, while enough tasks exist, to one that no
+  other environment is visiting (or about to visit), so that no two environments share a task's context buffer;
+- at a visit's end the agent's outer-loop hook runs (DTS-Infer: the blend of eqs. 5-8), the environment's posterior
+  returns to the prior, and the context buffer ``B_C`` of the next task is emptied *after* SB3 has stored the step's
+  transitions (SB3 calls callbacks before it stores them), so no transition of the old visit opens the new one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_dtsinfer.common.buffers import COLLECT_CONTEXT
+from sb3_dtsinfer.common.protocols import TaskInferenceAgent, VisitSchedule
+
+
+class TaskSchedule:
+    """Per environment: the task of its visit, the task of its next visit, and the episode index inside the visit.
+
+    :param n_tasks: number of training tasks (1 for a single-task env)
+    :param episodes_per_task: episodes per visit
+    :param seed: seed (or ``SeedSequence``) of the schedule's generator
+    """
+
+    def __init__(self, n_tasks: int, episodes_per_task: int, seed: int | np.random.SeedSequence | None = None) -> None:
+        self.n_tasks = int(n_tasks)
+        self.episodes_per_task = int(episodes_per_task)
+        self.rng = np.random.default_rng(seed)
+        self.task_ids = np.zeros(0, dtype=np.int64)
+        self.next_task_ids = np.zeros(0, dtype=np.int64)
+        self.visit_episode = np.zeros(0, dtype=np.int64)
+
+    def start(self, n_envs: int) -> np.ndarray:
+        """Every environment starts a visit: distinct random tasks while there are enough. Returns the tasks."""
+        self.task_ids = self.rng.choice(self.n_tasks, size=n_envs, replace=n_envs > self.n_tasks).astype(np.int64)
+        self.next_task_ids = self.task_ids.copy()
+        self.visit_episode = np.zeros(n_envs, dtype=np.int64)
+        return self.task_ids.copy()
+
+    def draw_next_task(self, env_index: int) -> int:
+        """Draw the task of ``env_index``'s next visit: not its current task, and none that another env visits now
+        or next while such a task exists."""
+        others = np.delete(np.arange(len(self.task_ids)), env_index)
+        busy = {int(self.task_ids[env_index]), *self.task_ids[others].tolist(), *self.next_task_ids[others].tolist()}
+        candidates = [task for task in range(self.n_tasks) if task not in busy]
+        if not candidates:
+            candidates = [task for task in range(self.n_tasks) if task != self.task_ids[env_index]]
+        task = int(self.rng.choice(candidates)) if candidates else int(self.task_ids[env_index])
+        self.next_task_ids[env_index] = task
+        return task
+
+    def in_last_episode(self, env_index: int) -> bool:
+        """Whether ``env_index`` runs the last episode of its visit (its next task must be set on the env now)."""
+        return bool(self.visit_episode[env_index] == self.episodes_per_task - 1)
+
+    def end_episode(self, env_index: int) -> bool:
+        """``env_index``'s episode ended; returns whether that ended its visit (then the next visit starts)."""
+        self.visit_episode[env_index] += 1
+        if self.visit_episode[env_index] < self.episodes_per_task:
+            return False
+        self.visit_episode[env_index] = 0
+        self.task_ids[env_index] = self.next_task_ids[env_index]
+        return True
+
+
+class MetaTaskCallback(BaseCallback):
+    """Runs the model's :class:`TaskSchedule` during ``learn()`` (``learn()`` attaches it itself).
+
+    Since vectorised envs reset themselves inside ``step()``, the task of the visit after the running one is set
+    with ``set_task`` while the visit's last episode runs. At each step the new transitions go to the model's
+    posterior (of the environments whose episode collects context, by the model's ``visit_phase``; the others get
+    ``info["collect_context"] = False`` and stay out of the context buffer), and the policy's ``z_c`` is refreshed;
+    at each episode end the next episode starts (a fresh posterior sample).
+
+    :param verbose: verbosity level
+    """
+
+    model: TaskInferenceAgent
+
+    def __init__(self, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self._contexts_to_clear: list[int] = []
+
+    @property
+    def schedule(self) -> VisitSchedule:
+        return self.model.task_schedule
+
+    def _on_training_start(self) -> None:
+        """Put every environment on the first task of its visit and reset it, with the posterior at the prior."""
+        n_envs = self.training_env.num_envs
+        task_ids = self.schedule.start(n_envs)
+        if self.model.train_tasks:
+            for env_index in range(n_envs):
+                self._set_env_task(env_index, int(task_ids[env_index]))
+            self.model.restart_episodes()
+            self.model.clear_contexts(task_ids)
+            for env_index in range(n_envs):
+                if self.schedule.in_last_episode(env_index):
+                    self._set_env_task(env_index, self.schedule.draw_next_task(env_index))
+        self.model.reset_posterior()
+        self._start_episodes(np.arange(n_envs))
+        self.model.refresh_acting_latent()
+
+    def _set_env_task(self, env_index: int, task_id: int) -> None:
+        """Make ``task_id`` the task of env ``env_index``'s next episode."""
+        self.training_env.env_method("set_task", self.model.train_tasks[task_id], indices=[env_index])
+
+    def _start_episodes(self, env_indices: np.ndarray) -> None:
+        acts_on_prior, _ = self.model.visit_phase(self.schedule.visit_episode[env_indices])
+        self.model.start_episodes(env_indices, from_prior=acts_on_prior)
+
+    def _clear_pending_contexts(self) -> None:
+        """Empty the context buffers of the visits that started (SB3 has stored the old visit's last transition)."""
+        if self._contexts_to_clear:
+            self.model.clear_contexts(np.array(self._contexts_to_clear, dtype=np.int64))
+            self._contexts_to_clear = []
+
+    def _on_step(self) -> bool:
+        self._clear_pending_contexts()
+        infos = self.locals["infos"]
+        _, collects_context = self.model.visit_phase(self.schedule.visit_episode)
+        for info, collects in zip(infos, collects_context, strict=True):
+            info[COLLECT_CONTEXT] = bool(collects)  # read by the replay buffer, which stores after this call
+        self.model.observe_transitions(
+            self.locals["buffer_actions"],
+            self.locals["new_obs"],
+            self.locals["rewards"],
+            self.locals["dones"],
+            infos,
+            env_mask=collects_context,
+        )
+        ended = np.flatnonzero(self.locals["dones"])
+        for env_index in ended:
+            self._end_episode(int(env_index))
+        if len(ended):
+            self._start_episodes(ended)
+        self.model.refresh_acting_latent()
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self._clear_pending_contexts()
+
+    def _end_episode(self, env_index: int) -> None:
+        """Advance env ``env_index`` inside its visit; at the visit's end, run the outer loop and start the next."""
+        finished_task = int(self.schedule.task_ids[env_index])
+        if self.schedule.end_episode(env_index):
+            self.model.end_task_visit(env_index, finished_task)
+            self.model.reset_posterior(np.array([env_index]))
+            if self.model.train_tasks:
+                self._contexts_to_clear.append(int(self.schedule.task_ids[env_index]))
+        if self.model.train_tasks and self.schedule.in_last_episode(env_index):
+            self._set_env_task(env_index, self.schedule.draw_next_task(env_index))
+
+    def _on_training_end(self) -> None:
+        """Leave the policy acting on the prior (``adapt`` sets a posterior)."""
+        self._clear_pending_contexts()
+        self.model.reset_task()

@@ -1,0 +1,93 @@
+"""``python -m sb3_dtsinfer.reproduce``: the paper's experiments at a chosen budget, in one command, with a report.
+
+::
+
+    python -m sb3_dtsinfer.reproduce --experiment navigation --budget smoke --seeds 1 --out repro
+    python -m sb3_dtsinfer.reproduce --experiment all --budget small --seeds 3 --workers 2 --out repro
+    python -m sb3_dtsinfer.reproduce --experiment comparison --budget paper --seeds 5 --ray auto --out repro
+
+Experiments (each a set of algorithms on a set of envs):
+
+- ``comparison`` (Table I, Fig. 6): DTSInfer, PEARL, RL^2 and TD3 on Cheetah-Vel, Cheetah-Fwd-Back and Ant-Goal;
+- ``ablation`` (Table II, Fig. 8): DTSInfer without the meta prior, without ``z_c``, without ``z_s``, and TD3, on
+  Cheetah-Vel;
+- ``navigation`` (Fig. 7): DTSInfer, PEARL, RL^2 and TD3 on the 2-D point navigation;
+- ``noise`` (Fig. 9): DTSInfer, PEARL and TD3 on Cheetah-Vel, measured under each sensor-noise model.
+
+Every (algorithm, env, seed) is one run, trained through the Zoo (``python -m sb3_dtsinfer.train``) on its packaged
+YAML entry with the budget's overrides, in its own process (``--workers K`` at a time), or as a task on a Ray cluster
+(``--ray ADDRESS``; ``--ray local`` starts a local instance of ``--workers`` CPUs). Each run is then measured with
+:func:`~sb3_dtsinfer.evaluate_adaptation` on held-out tasks (3 episodes from the prior), clean and under the three
+noise models. Finished runs (``DIR/runs/<algo>/<env>/seed<k>/result.json``) are not run again. The command writes
+``DIR/results.csv`` (one row per run), ``DIR/report.md`` (tables with the paper's numbers beside ours, the budget in
+every heading, mean and a bootstrap 95% CI over seeds) and the plots ``DIR/*.png``.
+"""
+
+# The modules, each importing only those before it: plan (experiments, variants, budgets, the paper's numbers, the
+# planned runs and their Zoo entries) <- execute (training and measuring the runs in processes or on Ray, resuming)
+# <- report (results.csv, report.md, the plots) <- cli (the command line; __main__ runs it).
+from sb3_dtsinfer.reproduce.cli import main
+from sb3_dtsinfer.reproduce.execute import (
+    LearningCurve,
+    RunResult,
+    execute_run,
+    latest_zoo_run,
+    load_result,
+    run_all,
+    save_result,
+    train_and_evaluate,
+)
+from sb3_dtsinfer.reproduce.plan import (
+    ANT,
+    BUDGET_STEPS,
+    CHEETAH_VEL,
+    EXPERIMENTS,
+    FWD_BACK,
+    N_EPISODES,
+    N_EVALUATIONS,
+    PAPER_ABLATION,
+    PAPER_COMPARISON,
+    POINT,
+    VARIANTS,
+    RunSpec,
+    plan_runs,
+    run_hyperparameters,
+)
+from sb3_dtsinfer.reproduce.report import (
+    mean_and_ci,
+    outlier_linthresh,
+    write_plots,
+    write_report,
+    write_results_csv,
+)
+
+__all__ = [
+    "ANT",
+    "BUDGET_STEPS",
+    "CHEETAH_VEL",
+    "EXPERIMENTS",
+    "FWD_BACK",
+    "N_EPISODES",
+    "N_EVALUATIONS",
+    "PAPER_ABLATION",
+    "PAPER_COMPARISON",
+    "POINT",
+    "VARIANTS",
+    "LearningCurve",
+    "RunResult",
+    "RunSpec",
+    "execute_run",
+    "latest_zoo_run",
+    "load_result",
+    "main",
+    "mean_and_ci",
+    "outlier_linthresh",
+    "plan_runs",
+    "run_all",
+    "run_hyperparameters",
+    "save_result",
+    "train_and_evaluate",
+    "write_plots",
+    "write_report",
+    "write_results_csv",
+]

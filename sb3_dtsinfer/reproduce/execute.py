@@ -1,0 +1,269 @@
+"""Running the planned runs: train and measure each one (a fresh process per run, or a Ray task), save its
+``result.json`` and skip the runs already finished."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import redirect_stdout
+from dataclasses import asdict, dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import yaml
+from rich.progress import Progress
+
+from sb3_dtsinfer.evaluate import NOISE_MODELS, evaluate_under_noise
+from sb3_dtsinfer.reproduce.plan import N_EPISODES, RunSpec, run_hyperparameters
+
+if TYPE_CHECKING:
+    from sb3_dtsinfer.common.evaluation import AdaptationResult
+
+
+@dataclass(frozen=True)
+class LearningCurve:
+    """A run's learning curve, as :class:`~sb3_dtsinfer.MetaEvalCallback` saves it in ``evaluations.npz``.
+
+    :param timesteps: the step of each evaluation
+    :param results: the returns of each evaluation: tasks x adaptation episodes
+    """
+
+    timesteps: list[int]
+    results: list[list[list[float]]]
+
+    @classmethod
+    def load(cls, path: Path) -> LearningCurve:
+        """The curve of an ``evaluations.npz``.
+
+        :param path: the file
+        """
+        with np.load(path) as data:
+            return cls(data["timesteps"].tolist(), data["results"].tolist())
+
+    def save(self, path: Path) -> None:
+        """Write the curve as an ``evaluations.npz``.
+
+        :param path: the file
+        """
+        np.savez(path, timesteps=np.array(self.timesteps), results=np.array(self.results))
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What one run measured: the content of its ``result.json``.
+
+    :param spec: the run
+    :param steps: training steps
+    :param wall_seconds: training wall time
+    :param returns: noise model (:data:`~sb3_dtsinfer.evaluate.NOISE_MODELS`) -> mean return over the held-out tasks
+        by adaptation episode
+    :param n_tasks: the number of held-out tasks measured
+    :param curve: the learning curve
+    """
+
+    spec: RunSpec
+    steps: int
+    wall_seconds: float
+    returns: dict[str, list[float]]
+    n_tasks: int
+    curve: LearningCurve
+
+    def to_json(self) -> str:
+        """The ``result.json`` text (the spec and the curve as JSON objects)."""
+        return json.dumps(asdict(self), indent=1)
+
+    @classmethod
+    def from_json(cls, text: str) -> RunResult:
+        """The result that :meth:`to_json` wrote.
+
+        :param text: a ``result.json`` text
+        """
+        data = json.loads(text)
+        spec, curve = RunSpec(**data.pop("spec")), LearningCurve(**data.pop("curve"))
+        return cls(spec=spec, curve=curve, **data)
+
+
+def train_and_evaluate(
+    spec: RunSpec,
+    folder: Path,
+    entry: dict[str, Any],
+    steps: int,
+    noises: Sequence[str],
+    n_tasks: int | None,
+) -> tuple[float, dict[str, AdaptationResult]]:
+    """Train ``spec`` through the Zoo on ``entry``, load the saved zip and measure it on held-out tasks.
+
+    :param spec: the run (its Zoo algorithm, env and seed)
+    :param folder: the run's folder: ``hyperparams.yml``, ``train.log`` (the Zoo's output) and the Zoo logs go there
+    :param entry: the Zoo entry to train on (see :func:`~sb3_dtsinfer.reproduce.plan.run_hyperparameters`)
+    :param steps: training steps
+    :param noises: the noise models to measure under (names of :data:`~sb3_dtsinfer.evaluate.NOISE_MODELS`)
+    :param n_tasks: measure on the first ``n_tasks`` held-out tasks (``None``: all)
+    :return: the training wall time and, per noise model, :data:`~sb3_dtsinfer.reproduce.plan.N_EPISODES`
+        adaptation episodes per task
+    """
+    import rl_zoo3.utils
+
+    from sb3_dtsinfer.common.evaluation import class_by_name
+    from sb3_dtsinfer.train import main as zoo_train
+    from sb3_dtsinfer.zoo import register_with_zoo
+
+    register_with_zoo()
+    folder.mkdir(parents=True, exist_ok=True)
+    config = folder / "hyperparams.yml"
+    config.write_text(yaml.safe_dump({spec.env: entry}))
+    argv = ["--algo", spec.zoo_algo, "--env", spec.env, "-n", str(steps), "-f", str(folder / "logs")]
+    with (folder / "train.log").open("w") as log, redirect_stdout(log):  # the Zoo's output, kept per run
+        start = time.perf_counter()
+        zoo_train([*argv, "--seed", str(spec.seed), "-conf", str(config)])
+        wall_seconds = time.perf_counter() - start
+    model_path = latest_zoo_run(folder / "logs" / spec.zoo_algo, spec.env) / f"{spec.env}.zip"
+    model = rl_zoo3.utils.ALGOS[spec.zoo_algo].load(model_path, device="cpu")
+    wrapper = class_by_name(entry["env_wrapper"]) if "env_wrapper" in entry else None
+    results = evaluate_under_noise(
+        model, spec.env, list(noises), N_EPISODES, seed=spec.seed, n_tasks=n_tasks, env_wrapper=wrapper
+    )
+    return wall_seconds, results
+
+
+def execute_run(spec: RunSpec, work_dir: str) -> RunResult:
+    """Train one run through the Zoo and measure it clean and under each noise model (in a worker process or a Ray
+    task).
+
+    :param spec: the run
+    :param work_dir: its folder (Zoo logs, the zip, ``evaluations.npz``, ``train.log``), on the worker's node
+    :return: the run's result, with its learning curve, so that it can be written where the driver runs
+    """
+    import torch as th
+
+    th.set_num_threads(1)
+    folder = Path(work_dir)
+    entry, steps = run_hyperparameters(spec, folder)
+    n_tasks = next(iter(entry["callback"][0].values())).get("n_tasks")
+    wall_seconds, results = train_and_evaluate(spec, folder, entry, steps, NOISE_MODELS, n_tasks)
+    return RunResult(
+        spec=spec,
+        steps=steps,
+        wall_seconds=wall_seconds,
+        returns={noise: result.mean.tolist() for noise, result in results.items()},
+        n_tasks=len(results["none"].tasks),
+        curve=LearningCurve.load(folder / "evaluations.npz"),
+    )
+
+
+def latest_zoo_run(folder: Path, env_id: str) -> Path:
+    """The Zoo's newest run folder ``<env_id>_<n>`` in ``folder`` (an interrupted earlier attempt has a lower n).
+
+    :param folder: the Zoo's log folder of one algorithm (``<logs>/<zoo algo>``)
+    :param env_id: the env
+    :return: the run folder
+    :raises FileNotFoundError: when ``folder`` has no run of ``env_id``
+    """
+    runs = list(folder.glob(f"{env_id}_*"))
+    if not runs:
+        raise FileNotFoundError(f"No Zoo run of {env_id} in {folder}")
+    return max(runs, key=lambda run: int(run.name.rsplit("_", 1)[1]))
+
+
+def save_result(out: Path, result: RunResult) -> None:
+    """Write a run's ``result.json`` and ``evaluations.npz`` (its learning curve) below ``out``.
+
+    :param out: the output folder
+    :param result: the run's result
+    """
+    folder = out / result.spec.folder
+    folder.mkdir(parents=True, exist_ok=True)
+    result.curve.save(folder / "evaluations.npz")
+    (folder / "result.json").write_text(result.to_json())
+
+
+def load_result(out: Path, spec: RunSpec) -> RunResult | None:
+    """The saved result of ``spec`` (``None``: not run yet).
+
+    :param out: the output folder
+    :param spec: the run
+    """
+    path = out / spec.folder / "result.json"
+    return RunResult.from_json(path.read_text()) if path.is_file() else None
+
+
+def run_all(
+    specs: Sequence[RunSpec], out: Path, workers: int, ray_address: str | None, report_only: bool = False
+) -> list[RunResult]:
+    """Run the specs not finished yet (skipping the others), with a progress bar; return the finished results.
+
+    :param specs: the planned runs
+    :param out: the output folder (each run's result below it in :attr:`~sb3_dtsinfer.reproduce.plan.RunSpec.folder`)
+    :param workers: runs at a time (processes, or the CPUs of a local Ray instance)
+    :param ray_address: run as tasks on the Ray cluster at this address (``"local"``: start one); ``None``: processes
+    :param report_only: run nothing, return the results of the runs already finished
+    :return: the results of the finished runs, in the order of ``specs``
+    """
+    results = {spec: load_result(out, spec) for spec in specs}
+    pending = [spec for spec, result in results.items() if result is None]
+    finished = len(specs) - len(pending)
+    if report_only:
+        pending = []
+    print(f"{finished} of {len(specs)} runs already finished; running {len(pending)}")
+    with Progress() as progress:
+        bar = progress.add_task("runs", total=len(pending))
+        for result in _execute(pending, out, workers, ray_address):
+            save_result(out, result)
+            spec = result.spec
+            results[spec] = result
+            progress.console.print(
+                f"{spec.algo} on {spec.env} seed {spec.seed}: return by episode "
+                f"{np.round(result.returns['none'], 1).tolist()} ({result.wall_seconds:.0f} s)"
+            )
+            progress.advance(bar)
+    return [results[spec] for spec in specs if results[spec] is not None]
+
+
+def _execute(specs: Sequence[RunSpec], out: Path, workers: int, ray_address: str | None) -> Iterable[RunResult]:
+    """Yield the results of ``specs`` as they finish: one fresh process per run, or Ray tasks.
+
+    :param specs: the runs
+    :param out: the output folder
+    :param workers: processes at a time (or the CPUs of a local Ray instance)
+    :param ray_address: the Ray cluster's address (``"local"``: start one); ``None``: a local process pool
+    """
+    if not specs:
+        return
+    if ray_address is not None:
+        yield from _execute_on_ray(specs, out, workers, ray_address)
+        return
+    # a fresh process per run (spawned: no torch state shared with this one)
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), max_tasks_per_child=1) as pool:
+        futures = [pool.submit(execute_run, spec, str((out / spec.folder).resolve())) for spec in specs]
+        for future in as_completed(futures):
+            yield future.result()
+
+
+def _execute_on_ray(specs: Sequence[RunSpec], out: Path, workers: int, address: str) -> Iterable[RunResult]:
+    """Yield the results of ``specs`` as they finish, each run a Ray task of one CPU.
+
+    :param specs: the runs
+    :param out: the output folder
+    :param workers: the CPUs of a local instance (``address`` ``"local"``)
+    :param address: the Ray cluster's address (``"auto"``, ``host:port``), or ``"local"``: start a local instance
+    """
+    try:
+        import ray
+    except ImportError as error:
+        raise ImportError("--ray needs the ray extra: pip install 'sb3-dtsinfer[ray]'") from error
+    if address == "local":
+        ray.init(num_cpus=workers, include_dashboard=False)
+    else:
+        ray.init(address=address)
+    try:
+        task = ray.remote(num_cpus=1, max_retries=0)(execute_run)
+        pending = [task.remote(spec, str((out / spec.folder).resolve())) for spec in specs]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+    finally:
+        ray.shutdown()

@@ -1,0 +1,139 @@
+"""What the reproduction runs: the experiments, the algorithm variants, the budgets, the paper's numbers, and the
+planned runs with their Zoo hyperparameters."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from sb3_dtsinfer.envs import ENV_IDS
+
+POINT, CHEETAH_VEL, FWD_BACK, ANT = (
+    "MultiTaskPointNav-v0",
+    "MultiTaskCheetahVel-v0",
+    "MultiTaskCheetahFwdBack-v0",
+    "MultiTaskAntGoal-v0",
+)
+#: Algorithm name in the report -> (Zoo ``--algo``, hyperparameters added to its packaged entry).
+VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+    "dtsinfer": ("dtsinfer", {}),
+    "dtsinfer_no_prior": ("dtsinfer", {"use_meta_prior": False}),
+    "dtsinfer_no_zc": ("dtsinfer", {"use_task_inference": False}),
+    "dtsinfer_no_zs": ("dtsinfer", {"use_state_inference": False}),
+    "pearl": ("pearl", {}),
+    "rl2": ("ppo_lstm", {}),
+    "td3": ("td3", {}),
+}
+#: Experiment -> (algorithms, envs).
+EXPERIMENTS: dict[str, tuple[list[str], list[str]]] = {
+    "comparison": (["dtsinfer", "pearl", "rl2", "td3"], [CHEETAH_VEL, FWD_BACK, ANT]),
+    "ablation": (["dtsinfer", "dtsinfer_no_prior", "dtsinfer_no_zc", "dtsinfer_no_zs", "td3"], [CHEETAH_VEL]),
+    "navigation": (["dtsinfer", "pearl", "rl2", "td3"], [POINT]),
+    "noise": (["dtsinfer", "pearl", "td3"], [CHEETAH_VEL]),
+}
+#: Budget -> env -> training steps (``None``: the packaged entry's ``n_timesteps``).
+BUDGET_STEPS: dict[str, dict[str, int | None]] = {
+    "smoke": dict.fromkeys(ENV_IDS, 1200),
+    "small": {POINT: 50_000, CHEETAH_VEL: 100_000, FWD_BACK: 100_000, ANT: 100_000},
+    "paper": dict.fromkeys(ENV_IDS, None),
+}
+#: Smoke runs: tiny nets and warm-ups per Zoo algorithm, so that the whole pipeline runs in seconds.
+SMOKE_OVERRIDES: dict[str, dict[str, Any]] = {
+    "dtsinfer": {"learning_starts": 200, "batch_size": 32, "context_batch_size": 8},
+    "pearl": {"learning_starts": 200, "batch_size": 32, "context_batch_size": 8, "task_batch_size": 4},
+    "td3": {"learning_starts": 200, "batch_size": 32},
+    "ppo_lstm": {"n_envs": 1, "n_steps": 200, "batch_size": 200},
+}
+SMOKE_POLICY = {
+    "dtsinfer": "dict(net_arch=[32, 32])",
+    "pearl": "dict(net_arch=[32, 32], task_encoder_arch=[32])",
+    "td3": "dict(net_arch=[32, 32])",
+    "ppo_lstm": "dict(net_arch=[32], lstm_hidden_size=16)",
+}
+N_EPISODES = 3
+#: Evaluations of the learning curve per run (small and smoke budgets).
+N_EVALUATIONS = 5
+#: The paper's numbers (average return of a 200-step episode after 1M steps, Tables I and II).
+PAPER_COMPARISON = {CHEETAH_VEL: (-21.45, -35.76), FWD_BACK: (1612.61, 1356.40), ANT: (-193.36, -292.69)}
+PAPER_ABLATION = {"dtsinfer": -21.45, "dtsinfer_no_prior": -37.36, "dtsinfer_no_zc": -62.66, "td3": -113.35}
+
+
+@dataclass(frozen=True, order=True)
+class RunSpec:
+    """One training run.
+
+    :param algo: a name of :data:`VARIANTS`
+    :param env: an env id of :data:`~sb3_dtsinfer.envs.ENV_IDS`
+    :param seed: the run's seed
+    :param budget: a name of :data:`BUDGET_STEPS`
+    """
+
+    algo: str
+    env: str
+    seed: int
+    budget: str
+
+    @property
+    def folder(self) -> Path:
+        """The run's folder below the output folder."""
+        return Path("runs") / self.algo / self.env / f"seed{self.seed}"
+
+    @property
+    def zoo_algo(self) -> str:
+        """The Zoo ``--algo`` that trains the run (see :data:`VARIANTS`)."""
+        return VARIANTS[self.algo][0]
+
+
+def plan_runs(
+    experiments: Sequence[str], budget: str, seeds: int, algos: Sequence[str] | None, envs: Sequence[str] | None
+) -> list[RunSpec]:
+    """The runs of ``experiments`` (each one once), restricted to ``algos`` and ``envs`` when given.
+
+    :param experiments: names of :data:`EXPERIMENTS`
+    :param budget: a name of :data:`BUDGET_STEPS`
+    :param seeds: seeds ``0 .. seeds - 1`` per (algorithm, env)
+    :param algos: only these algorithms (``None``: all of each experiment)
+    :param envs: only these envs (``None``: all of each experiment)
+    :return: the runs, sorted
+    """
+    runs = {
+        RunSpec(algo, env, seed, budget)
+        for experiment in experiments
+        for algo in EXPERIMENTS[experiment][0]
+        for env in EXPERIMENTS[experiment][1]
+        for seed in range(seeds)
+        if (algos is None or algo in algos) and (envs is None or env in envs)
+    }
+    return sorted(runs)
+
+
+def run_hyperparameters(spec: RunSpec, work_dir: Path, steps: int | None = None) -> tuple[dict[str, Any], int]:
+    """The run's Zoo entry: the packaged one, the variant's flags, the budget's overrides; and its steps.
+
+    :param spec: the run
+    :param work_dir: the run's folder (the evaluation callback logs there)
+    :param steps: train this many steps instead of the budget's
+    :return: the entry and its training steps
+    """
+    from sb3_dtsinfer.zoo import default_config
+
+    zoo_algo, flags = VARIANTS[spec.algo]
+    entry = dict(yaml.safe_load(default_config(zoo_algo).read_text())[spec.env])
+    entry.update(flags)
+    steps = steps or BUDGET_STEPS[spec.budget][spec.env] or int(float(entry["n_timesteps"]))
+    entry["n_timesteps"] = steps
+    if spec.budget == "smoke":
+        entry.update(SMOKE_OVERRIDES[zoo_algo])
+        entry["policy_kwargs"] = SMOKE_POLICY[zoo_algo]
+    (callback_name, callback_kwargs), *_ = entry["callback"][0].items()
+    callback_kwargs = {**callback_kwargs, "log_path": str(work_dir), "verbose": 0}
+    if spec.budget != "paper":
+        callback_kwargs["eval_freq"] = max(steps // N_EVALUATIONS // int(entry.get("n_envs", 1)), 1)
+    if spec.budget == "smoke":
+        callback_kwargs["n_tasks"] = min(callback_kwargs.get("n_tasks", 3), 3)
+    entry["callback"] = [{callback_name: callback_kwargs}]
+    return entry, steps

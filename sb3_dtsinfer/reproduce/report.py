@@ -1,0 +1,273 @@
+"""The report of the finished runs: ``results.csv``, ``report.md`` (tables with the paper's numbers beside ours, mean
+and a bootstrap 95% CI over seeds) and the plots."""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from sb3_dtsinfer.evaluate import NOISE_MODELS
+from sb3_dtsinfer.reproduce.execute import RunResult
+from sb3_dtsinfer.reproduce.plan import EXPERIMENTS, N_EPISODES, PAPER_ABLATION, PAPER_COMPARISON
+
+
+def write_results_csv(results: Sequence[RunResult], path: Path) -> Path:
+    """One row per run: algo, env, seed, budget, steps, the clean return by adaptation episode, the last episode's
+    return under each noise model, the number of tasks and the training wall time.
+
+    :param results: the runs' results
+    :param path: the CSV file to write
+    :return: ``path``
+    """
+    episodes = [f"return_ep{episode}" for episode in range(1, N_EPISODES + 1)]
+    noisy = [f"{noise}_ep{N_EPISODES}" for noise in NOISE_MODELS[1:]]
+    with path.open("w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(["algo", "env", "seed", "budget", "steps", *episodes, *noisy, "n_tasks", "wall_seconds"])
+        for result in results:
+            spec = result.spec
+            clean = [f"{value:.6g}" for value in result.returns["none"]]
+            last = [f"{result.returns[noise][-1]:.6g}" for noise in NOISE_MODELS[1:]]
+            row = [spec.algo, spec.env, spec.seed, spec.budget, result.steps, *clean, *last]
+            writer.writerow([*row, result.n_tasks, f"{result.wall_seconds:.1f}"])
+    return path
+
+
+def mean_and_ci(values: Sequence[float]) -> str:
+    """``mean [low, high]``: the mean over seeds and its bootstrap 95% CI (scipy); ``mean (1 seed)`` for one.
+
+    :param values: one value per seed
+    :return: the table cell (``not run`` without values)
+    """
+    values = np.asarray(values, dtype=np.float64)
+    if len(values) == 0:
+        return "not run"
+    if len(values) == 1:
+        return f"{values[0]:.2f} (1 seed)"
+    from scipy.stats import bootstrap
+
+    ci = bootstrap((values,), np.mean, confidence_level=0.95, n_resamples=2000, random_state=0).confidence_interval
+    return f"{values.mean():.2f} [{ci.low:.2f}, {ci.high:.2f}]"
+
+
+def returns_of(
+    results: Sequence[RunResult], algo: str, env: str, noise: str = "none", episode: int = -1
+) -> list[float]:
+    """One value per seed: the return of adaptation episode ``episode`` of ``algo`` on ``env`` under ``noise``.
+
+    :param results: the runs' results
+    :param algo: the algorithm
+    :param env: the env
+    :param noise: a name of :data:`~sb3_dtsinfer.evaluate.NOISE_MODELS`
+    :param episode: the adaptation episode's index (``-1``: the last)
+    :return: the returns, one per seed
+    """
+    return [r.returns[noise][episode] for r in results if r.spec.algo == algo and r.spec.env == env]
+
+
+def short_name(env: str) -> str:
+    """``MultiTaskCheetahVel-v0`` -> ``CheetahVel``.
+
+    :param env: an env id
+    :return: its short name
+    """
+    return env.removeprefix("MultiTask").removesuffix("-v0")
+
+
+def budget_heading(results: Sequence[RunResult]) -> str:
+    """``budget small: PointNav 50,000 steps; 2 seeds``: what the numbers of a table were measured at.
+
+    :param results: the table's results (not empty)
+    :return: the heading's budget part
+    """
+    steps = {r.spec.env: r.steps for r in results}
+    n_seeds = len({r.spec.seed for r in results})
+    spent = ", ".join(f"{short_name(env)} {n:,} steps" for env, n in sorted(steps.items()))
+    return f"budget {results[0].spec.budget}: {spent}; {n_seeds} seed{'s' if n_seeds > 1 else ''}"
+
+
+def markdown_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str]:
+    """A markdown table.
+
+    :param header: the column names
+    :param rows: the cells of each row
+    :return: its lines
+    """
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *("| " + " | ".join(r) + " |" for r in rows)]
+
+
+def comparison_table(results: Sequence[RunResult], algos: list[str], envs: list[str]) -> list[str]:
+    """The comparison (Table I): per env, the last episode's return of each algorithm and the paper's.
+
+    :param results: the experiment's results (see :func:`experiment_results`)
+    :param algos: its algorithms that have results
+    :param envs: its envs that have results
+    :return: the table's markdown lines
+    """
+    header = ["env", *(f"{algo} (ours)" for algo in algos), "DTS-Infer (paper, 1M)", "PEARL (paper, 1M)"]
+    rows = [
+        [short_name(env), *(mean_and_ci(returns_of(results, algo, env)) for algo in algos)]
+        + [str(value) for value in PAPER_COMPARISON[env]]
+        for env in envs
+    ]
+    return markdown_table(header, rows)
+
+
+def ablation_table(results: Sequence[RunResult], algos: list[str], envs: list[str]) -> list[str]:
+    """The ablation (Table II): per variant, the last episode's return on each env and the paper's.
+
+    :param results: the experiment's results (see :func:`experiment_results`)
+    :param algos: its algorithms that have results
+    :param envs: its envs that have results
+    :return: the table's markdown lines
+    """
+    header = ["variant", *(f"{short_name(env)} (ours)" for env in envs), "CheetahVel (paper, 1M)"]
+    rows = [
+        [algo, *(mean_and_ci(returns_of(results, algo, env)) for env in envs), str(PAPER_ABLATION.get(algo, "-"))]
+        for algo in algos
+    ]
+    return markdown_table(header, rows)
+
+
+def navigation_table(results: Sequence[RunResult], algos: list[str], envs: list[str]) -> list[str]:
+    """The navigation: per algorithm, the return of each adaptation episode on the first env.
+
+    :param results: the experiment's results (see :func:`experiment_results`)
+    :param algos: its algorithms that have results
+    :param envs: its envs that have results
+    :return: the table's markdown lines
+    """
+    header = ["algo", *(f"episode {episode}" for episode in range(1, N_EPISODES + 1))]
+    rows = [
+        [algo, *(mean_and_ci(returns_of(results, algo, envs[0], episode=e)) for e in range(N_EPISODES))]
+        for algo in algos
+    ]
+    return markdown_table(header, rows)
+
+
+def noise_table(results: Sequence[RunResult], algos: list[str], envs: list[str]) -> list[str]:
+    """The noise: per algorithm, the last episode's return on the first env under each noise model.
+
+    :param results: the experiment's results (see :func:`experiment_results`)
+    :param algos: its algorithms that have results
+    :param envs: its envs that have results
+    :return: the table's markdown lines
+    """
+    header = ["algo", *NOISE_MODELS]
+    rows = [
+        [algo, *(mean_and_ci(returns_of(results, algo, envs[0], noise)) for noise in NOISE_MODELS)] for algo in algos
+    ]
+    return markdown_table(header, rows)
+
+
+#: Experiment -> (table builder, the sentence above the table).
+TABLES: dict[str, tuple[Callable[[Sequence[RunResult], list[str], list[str]], list[str]], str]] = {
+    "comparison": (
+        comparison_table,
+        "Return of the last of 3 adaptation episodes on held-out tasks (mean [bootstrap 95% CI] over seeds). The "
+        "paper's columns are its Table I, after 1M steps.",
+    ),
+    "ablation": (ablation_table, "Last of 3 adaptation episodes; the paper's Table II (1M steps) beside it."),
+    "navigation": (
+        navigation_table,
+        "Return by adaptation episode on held-out goals. The paper gives no number here, only that adaptation "
+        "begins within 10 collected trajectories (Fig. 7).",
+    ),
+    "noise": (
+        noise_table,
+        "Last of 3 adaptation episodes clean and under each sensor-noise model (Gaussian std 0.1 at every step, "
+        "the same on random strides, dropout p 0.2). The paper shows this as a figure (Fig. 9), without numbers.",
+    ),
+}
+
+
+def experiment_results(results: Sequence[RunResult], experiment: str) -> tuple[list[RunResult], list[str], list[str]]:
+    """The results of ``experiment``'s runs, and the algorithms and envs that have any.
+
+    :param results: the runs' results
+    :param experiment: a name of :data:`~sb3_dtsinfer.reproduce.plan.EXPERIMENTS`
+    :return: its results, and its algorithms and envs that have results (in the experiment's order)
+    """
+    algos, envs = EXPERIMENTS[experiment]
+    subset = [r for r in results if r.spec.algo in algos and r.spec.env in envs]
+    present = {(r.spec.algo, r.spec.env) for r in subset}
+    return (
+        subset,
+        [algo for algo in algos if any(pair[0] == algo for pair in present)],
+        [env for env in envs if any(pair[1] == env for pair in present)],
+    )
+
+
+def outlier_linthresh(values: Sequence[np.ndarray], factor: float = 20.0) -> float | None:
+    """A symmetric-log threshold (the median magnitude) when some value is ``factor`` times beyond it, else ``None``.
+
+    One run that diverged (a point running away scores -10^4) would otherwise flatten every other curve.
+
+    :param values: the plotted values
+    :param factor: how far beyond the median magnitude a value is an outlier
+    :return: the threshold, or ``None`` for a linear axis
+    """
+    magnitudes = np.abs(np.concatenate([np.ravel(value) for value in values]))
+    typical = float(np.median(magnitudes))
+    return typical if typical > 0 and magnitudes.max() > factor * typical else None
+
+
+def write_plots(results: Sequence[RunResult], out: Path) -> list[Path]:
+    """Per env: learning curves (seed bands) and adaptation curves; per env with noise results: noise bars.
+
+    :param results: the runs' results
+    :param out: the output folder (the runs' ``evaluations.npz`` below it; the PNGs go there)
+    :return: the plots' files
+    """
+    from sb3_dtsinfer.plots import plot_adaptation, plot_learning_curves, plot_noise_bars
+
+    paths = []
+    for env in sorted({r.spec.env for r in results}):
+        runs = [r for r in results if r.spec.env == env]
+        algos = sorted({r.spec.algo for r in runs})
+        curves = {
+            algo: [out / r.spec.folder / "evaluations.npz" for r in runs if r.spec.algo == algo] for algo in algos
+        }
+        by_seed = {algo: np.array([r.returns["none"] for r in runs if r.spec.algo == algo]) for algo in algos}
+        linthresh = outlier_linthresh([np.ravel(r.curve.results) for r in runs] + list(by_seed.values()))
+        paths.append(plot_learning_curves(curves, out / f"learning_{short_name(env)}.png", symlog_linthresh=linthresh))
+        paths.append(plot_adaptation(by_seed, out / f"adaptation_{short_name(env)}.png", symlog_linthresh=linthresh))
+        noise = {algo: {n: returns_of(runs, algo, env, n) for n in NOISE_MODELS} for algo in algos}
+        paths.append(plot_noise_bars(noise, out / f"noise_{short_name(env)}.png", ylabel="return, last episode"))
+    return paths
+
+
+def write_report(results: Sequence[RunResult], experiments: Sequence[str], out: Path) -> Path:
+    """``out/report.md``: one section per experiment (budget in its heading), the plots, the run list.
+
+    :param results: the runs' results
+    :param experiments: names of :data:`~sb3_dtsinfer.reproduce.plan.EXPERIMENTS`, in the report's order
+    :param out: the output folder
+    :return: the report's file
+    """
+    lines = [
+        "# DTS-Infer reproduction report",
+        "",
+        "Written by `python -m sb3_dtsinfer.reproduce`. Every number was measured by the runs listed in "
+        "`results.csv`; the paper's numbers are quoted from its Tables I and II (1M steps).",
+        "",
+    ]
+    for experiment in experiments:
+        subset, algos, envs = experiment_results(results, experiment)
+        if not subset:
+            continue
+        table, sentence = TABLES[experiment]
+        lines += [f"## {experiment} ({budget_heading(subset)})", "", sentence, "", *table(subset, algos, envs), ""]
+    lines += ["## Plots", ""]
+    for env in sorted({r.spec.env for r in results}):
+        name = short_name(env)
+        lines += [f"### {name}", "", f"![learning curves](learning_{name}.png)"]
+        lines += [f"![adaptation](adaptation_{name}.png)", f"![noise](noise_{name}.png)", ""]
+    total = sum(r.wall_seconds for r in results)
+    lines += ["## Runs", "", f"{len(results)} runs, {total / 60:.1f} min of training in all (see `results.csv`).", ""]
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    return path

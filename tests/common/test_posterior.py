@@ -1,0 +1,79 @@
+"""TaskPosterior: the running product equals the batch product; episodes, sampling, reset, copy, device."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_dtsinfer.common.posterior import TaskPosterior
+from sb3_dtsinfer.common.task_encoder import product_of_gaussians
+
+
+def test_running_product_equals_batch_product_and_reset() -> None:
+    means, variances = th.randn(2, 6, 3), th.rand(2, 6, 3) + 0.2
+    posterior = TaskPosterior(n_envs=2, latent_dim=3)
+    for step in range(6):
+        posterior.observe(means[:, step], variances[:, step])
+    batch_mean, batch_variance = product_of_gaussians(means, variances)
+    mean, variance = posterior.distribution()
+    th.testing.assert_close(mean, batch_mean)
+    th.testing.assert_close(variance, batch_variance)
+    posterior.reset([1])
+    mean, variance = posterior.distribution()
+    th.testing.assert_close(mean[1], th.zeros(3))
+    th.testing.assert_close(variance[1], th.ones(3))
+    assert posterior.n_transitions.tolist() == [6, 0]
+    posterior.observe(means[:1, 0], variances[:1, 0], [1])
+    np.testing.assert_allclose(
+        posterior.distribution()[0][1].numpy(),
+        product_of_gaussians(means[:1, :1], variances[:1, :1])[0][0].numpy(),
+        rtol=1e-6,
+    )
+
+
+def test_episode_mode_freezes_the_latent_until_the_next_episode_and_step_mode_follows() -> None:
+    th.manual_seed(0)
+    factor = (th.full((1, 2), 2.0), th.full((1, 2), 0.5))
+    episode, step = TaskPosterior(1, 2, "episode"), TaskPosterior(1, 2, "step")
+    for posterior in (episode, step):
+        posterior.start_episode(sample=False)
+        posterior.observe(*factor)
+    th.testing.assert_close(episode.latent(), th.zeros(1, 2), msg="episode mode acts on the episode-start posterior")
+    th.testing.assert_close(step.latent(), step.distribution()[0], msg="step mode follows every transition")
+    episode.start_episode(sample=False)
+    th.testing.assert_close(episode.latent(), episode.distribution()[0])
+
+
+def test_sampling_noise_and_acting_on_the_prior() -> None:
+    th.manual_seed(0)
+    posterior = TaskPosterior(3, 4)
+    posterior.observe(th.ones(3, 4), th.full((3, 4), 0.01))
+    posterior.start_episode(from_prior=np.array([True, False, False]))
+    mean, _variance = posterior.distribution()
+    th.testing.assert_close(posterior.episode_variance[0], th.ones(4), msg="env 0 acts on the prior")
+    th.testing.assert_close(posterior.episode_mean[1:], mean[1:])
+    sample = posterior.latent()
+    th.testing.assert_close(sample, posterior.episode_mean + posterior.episode_variance.sqrt() * posterior.noise)
+    assert posterior.noise.abs().sum() > 0 and not th.allclose(sample[1:], mean[1:])
+    posterior.reset()
+    th.testing.assert_close(posterior.latent(), th.zeros(3, 4), msg="reset: the prior mean, no noise")
+
+
+def test_copy_is_independent_and_combined_pools_every_env() -> None:
+    posterior = TaskPosterior(2, 3)
+    posterior.observe(th.randn(2, 3), th.rand(2, 3) + 0.5)
+    copy = posterior.copy()
+    copy.observe(th.randn(2, 3), th.rand(2, 3) + 0.5)
+    assert posterior.n_transitions.tolist() == [1, 1] and copy.n_transitions.tolist() == [2, 2]
+    merged = posterior.combined()
+    assert merged.n_envs == 1 and merged.n_transitions.tolist() == [2]
+    th.testing.assert_close(merged.precision_sum[0], posterior.precision_sum.sum(0))
+    th.testing.assert_close(merged.latent(), merged.distribution()[0], msg="the pooled posterior acts on its mean")
+
+
+def test_moves_to_a_device_and_rejects_unknown_update_modes() -> None:
+    posterior = TaskPosterior(2, 3).to("meta")
+    assert posterior.device.type == "meta" and posterior.noise.device.type == "meta"
+    with pytest.raises(ValueError, match="context_update"):
+        TaskPosterior(1, 2, "sometimes")

@@ -1,0 +1,51 @@
+"""TaskSchedule: visits move to another task, no two environments share a task, the generator is the schedule's."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from sb3_dtsinfer.common.schedule import TaskSchedule
+
+
+def run_visits(schedule: TaskSchedule, n_envs: int, n_visits: int) -> list[np.ndarray]:
+    """Tasks of every env over ``n_visits`` visits, drawing the next one in each visit's last episode."""
+    history = [schedule.start(n_envs)]
+    for _ in range(n_visits):
+        for env_index in range(n_envs):
+            for _ in range(schedule.episodes_per_task):
+                if schedule.in_last_episode(env_index):
+                    schedule.draw_next_task(env_index)
+                schedule.end_episode(env_index)
+        history.append(schedule.task_ids.copy())
+    return history
+
+
+def test_a_visit_always_moves_to_another_task_and_envs_never_share_one() -> None:
+    history = run_visits(TaskSchedule(n_tasks=5, episodes_per_task=2, seed=0), n_envs=3, n_visits=50)
+    for before, after in itertools.pairwise(history):
+        assert (before != after).all(), "every env moves to another task"
+        assert len(set(after.tolist())) == 3, "no two envs visit the same task"
+
+
+def test_two_tasks_alternate_and_one_task_stays() -> None:
+    history = run_visits(TaskSchedule(n_tasks=2, episodes_per_task=1, seed=0), n_envs=1, n_visits=6)
+    assert [int(tasks[0]) for tasks in history] in ([0, 1] * 3 + [0], [1, 0] * 3 + [1])
+    assert {int(tasks[0]) for tasks in run_visits(TaskSchedule(1, 1, seed=0), 1, 3)} == {0}
+
+
+def test_visits_last_episodes_per_task_episodes() -> None:
+    schedule = TaskSchedule(n_tasks=4, episodes_per_task=3, seed=0)
+    schedule.start(1)
+    assert [schedule.in_last_episode(0) for _ in range(1)] == [False]
+    assert [schedule.end_episode(0), schedule.end_episode(0)] == [False, False]
+    assert schedule.in_last_episode(0)
+    schedule.draw_next_task(0)
+    assert schedule.end_episode(0), "the third episode ends the visit"
+
+
+def test_same_seed_same_sequence() -> None:
+    first = run_visits(TaskSchedule(10, 2, seed=np.random.SeedSequence(3)), 2, 20)
+    second = run_visits(TaskSchedule(10, 2, seed=np.random.SeedSequence(3)), 2, 20)
+    np.testing.assert_array_equal(np.stack(first), np.stack(second))
