@@ -55,6 +55,7 @@ def evaluate_under_noise(
     n_tasks: int | None = None,
     env_kwargs: dict[str, Any] | None = None,
     env_wrapper: Callable[[gym.Env], gym.Env] | None = None,
+    exploration_episodes: int = 0,
 ) -> dict[str, AdaptationResult]:
     """:func:`evaluate_adaptation` of ``model`` on the test tasks of ``env_id`` under each noise setting.
 
@@ -68,6 +69,7 @@ def evaluate_under_noise(
     :param n_tasks: evaluate the first ``n_tasks`` test tasks (``None``: all)
     :param env_kwargs: extra ``gym.make`` keyword arguments
     :param env_wrapper: a wrapper put around the noisy env (e.g. :class:`~sb3_dtsinfer.envs.RL2Wrapper` for RL^2)
+    :param exploration_episodes: episodes that only explore before the posterior is inferred (PEARL's: 2)
     :return: one :class:`AdaptationResult` per noise setting
     """
     results = {}
@@ -77,7 +79,9 @@ def evaluate_under_noise(
             env = env_wrapper(env)
         env.reset(seed=seed)
         tasks = env.unwrapped.test_tasks[:n_tasks]
-        results[noise] = evaluate_adaptation(model, env, n_episodes=n_episodes, tasks=tasks)
+        results[noise] = evaluate_adaptation(
+            model, env, n_episodes=n_episodes, tasks=tasks, exploration_episodes=exploration_episodes
+        )
     return results
 
 
@@ -123,6 +127,9 @@ def main(argv: list[str] | None = None) -> dict[str, AdaptationResult]:
     parser.add_argument("--algo", default="dtsinfer", choices=sorted(ALGORITHMS))
     parser.add_argument("--n-episodes", type=int, default=3, help="adaptation episodes per task")
     parser.add_argument("--n-tasks", type=int, default=None, help="the first N test tasks (default: all)")
+    parser.add_argument(
+        "--exploration-episodes", type=int, default=0, help="episodes that only explore (PEARL's protocol: 2)"
+    )
     parser.add_argument("--noise", default="none", choices=[*NOISE_MODELS, "all"])
     parser.add_argument("--std", type=float, default=0.1, help="noise std (gaussian, stride)")
     parser.add_argument("--p", type=float, default=0.2, help="dropout probability")
@@ -135,7 +142,17 @@ def main(argv: list[str] | None = None) -> dict[str, AdaptationResult]:
     set_random_seed(args.seed)  # the posterior-sampling noise and the noise models: reproducible runs
     model = ALGORITHMS[args.algo].load(args.model, device=args.device)
     noises = list(NOISE_MODELS) if args.noise == "all" else [args.noise]
-    results = evaluate_under_noise(model, args.env, noises, args.n_episodes, args.std, args.p, args.seed, args.n_tasks)
+    results = evaluate_under_noise(
+        model,
+        args.env,
+        noises,
+        args.n_episodes,
+        args.std,
+        args.p,
+        args.seed,
+        args.n_tasks,
+        exploration_episodes=args.exploration_episodes,
+    )
     title = f"{args.model.name} on {args.env}: mean return by adaptation episode (std over tasks)"
     Console(width=140).print(results_table(results, title))
     if args.out is not None:

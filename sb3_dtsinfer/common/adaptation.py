@@ -32,12 +32,16 @@ def run_posterior_episodes(
     n_episodes: int,
     deterministic: bool,
     sample_latent: bool,
+    exploration_episodes: int = 0,
+    fine_tune_steps: int = 0,
 ) -> np.ndarray:
     """Run ``n_episodes`` episodes on every sub-env from the prior, feeding every transition to its posterior.
 
     The posterior is updated after every step with ``context_update="step"``, else between episodes. Each episode
     acts on ``mean + std * eps`` (``sample_latent``, one ``eps`` per episode, PEARL's posterior sampling) or on the
-    mean. The posteriors are left in the agent's ``task_posterior``.
+    mean. With ``exploration_episodes=N`` (PEARL's evaluation: 2) the first ``N`` episodes all act on one prior
+    sample and only collect context; the posterior over all of it is inferred after them. The posteriors are left in
+    the agent's ``task_posterior``.
 
     :param agent: a meta-RL algorithm with a task posterior
     :param env: the VecEnv to run
@@ -45,15 +49,23 @@ def run_posterior_episodes(
     :param n_episodes: episodes per sub-env
     :param deterministic: deterministic actions
     :param sample_latent: act on posterior samples instead of the posterior mean
+    :param exploration_episodes: episodes on one prior sample before the posterior is first inferred
+    :param fine_tune_steps: after the exploration episodes (or the first episode without them), that many gradient
+        steps of the agent's training loss on the transitions collected so far (``agent.fine_tune``): the
+        meta-parameters as an initialisation (paper section IV); the fine-tuned networks stay in the agent
     :return: ``(env.num_envs, n_episodes)`` episode returns
     """
     n_envs = env.num_envs
     set_tasks(env, tasks)
     agent.reset_task_inference(n_envs)
     returns = np.zeros((n_envs, n_episodes))
+    collected: list[tuple[np.ndarray, ...]] = []
+    fine_tune_after = max(exploration_episodes, 1) - 1
     for episode in range(n_episodes):
         obs = env.reset()
-        agent.start_episodes(np.arange(n_envs), sample=sample_latent)
+        exploring = episode < exploration_episodes
+        if episode == 0 or not exploring:
+            agent.start_episodes(np.arange(n_envs), from_prior=np.full(n_envs, exploring), sample=sample_latent)
         agent.refresh_acting_latent()
         running = np.ones(n_envs, dtype=bool)
         while running.any():
@@ -63,10 +75,20 @@ def run_posterior_episodes(
             next_obs = np.array(new_obs, copy=True)
             for env_index in np.flatnonzero(dones):
                 next_obs[env_index] = infos[env_index].get("terminal_observation", next_obs[env_index])
-            agent.observe_context(obs, agent.policy.scale_action(actions), rewards, next_obs, np.flatnonzero(running))
-            agent.refresh_acting_latent()
+            scaled_actions = agent.policy.scale_action(actions)
+            agent.observe_context(obs, scaled_actions, rewards, next_obs, np.flatnonzero(running))
+            if not exploring:
+                agent.refresh_acting_latent()
+            if fine_tune_steps and episode <= fine_tune_after:
+                truncated = np.array([info.get("TimeLimit.truncated", False) for info in infos])
+                collected += [
+                    (obs[i], scaled_actions[i], rewards[i], next_obs[i], dones[i] and not truncated[i])
+                    for i in np.flatnonzero(running)
+                ]
             running &= ~dones
             obs = new_obs
+        if fine_tune_steps and episode == fine_tune_after:
+            agent.fine_tune(collected, fine_tune_steps)
     return returns
 
 
@@ -93,6 +115,11 @@ class EpisodicAgent:
         """Nothing to save: the state lives only inside :meth:`run_adaptation_episodes`."""
         yield
 
+    @contextmanager
+    def restored_parameters(self) -> Iterator[None]:
+        """Nothing to restore: a baseline is not fine-tuned while adapting."""
+        yield
+
     def posterior_means(self) -> np.ndarray:
         """No latent: ``(n_envs, 0)``."""
         return np.zeros((self._n_envs, 0))
@@ -104,12 +131,18 @@ class EpisodicAgent:
         n_episodes: int,
         deterministic: bool,
         sample_latent: bool,
+        exploration_episodes: int = 0,
+        fine_tune_steps: int = 0,
     ) -> np.ndarray:
-        """Run ``n_episodes`` task episodes on every sub-env (see ``MetaRLAlgorithm.run_adaptation_episodes``).
+        """Run ``n_episodes`` task episodes on every sub-env (see :func:`run_posterior_episodes`).
 
         :param sample_latent: unused (there is no latent)
+        :param exploration_episodes: unused (there is no posterior to infer)
+        :param fine_tune_steps: must be 0 (a baseline has no fine-tuning here)
         :return: ``(env.num_envs, n_episodes)`` episode returns
         """
+        if fine_tune_steps:
+            raise ValueError(f"{type(self.model).__name__} does not fine-tune while adapting (fine_tune_steps=0)")
         n_envs = self._n_envs = env.num_envs
         set_tasks(env, tasks)
         returns = np.zeros((n_envs, n_episodes))

@@ -14,6 +14,7 @@ owns what both algorithms share, in a fixed order, so that a subclass only fills
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any, TypeVar
@@ -23,6 +24,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
+from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.vec_env import VecEnv
 
@@ -38,6 +40,12 @@ from sb3_dtsinfer.envs.base import Task, canonical_task
 DEFAULT_TOTAL_TIMESTEPS = 1_000_000
 #: Episode length assumed for ``context_capacity`` when the env has no time limit.
 DEFAULT_EPISODE_LENGTH = 200
+#: How training draws each task's context: ``"visit"`` like acting (see ``sample_batch_posterior``), ``"uniform"``
+#: ``context_batch_size`` transitions of the task's context buffer with replacement (PEARL's reference).
+CONTEXT_SAMPLINGS = ("visit", "uniform")
+#: Which tasks a gradient step trains on: ``"multitask"`` random tasks with data, ``"paper"`` the tasks being
+#: visited (Algorithm 1's inner loop on ``B_Tj`` of the visited task).
+INNER_LOOPS = ("multitask", "paper")
 SelfMetaRLAlgorithm = TypeVar("SelfMetaRLAlgorithm", bound="MetaRLAlgorithm")
 
 
@@ -48,10 +56,19 @@ def check_meta_arguments(
     context_batch_size: int,
     context_capacity: int | None,
     batch_size: int,
+    context_sampling: str = "uniform",
+    inner_loop: str = "multitask",
 ) -> None:
     """``ValueError`` for shared meta-RL arguments out of range."""
-    if context_update not in CONTEXT_UPDATES:
-        raise ValueError(f"context_update must be one of {CONTEXT_UPDATES}, got {context_update!r}")
+    for name, value, allowed in (
+        ("context_update", context_update, CONTEXT_UPDATES),
+        ("context_sampling", context_sampling, CONTEXT_SAMPLINGS),
+        ("inner_loop", inner_loop, INNER_LOOPS),
+    ):
+        if value not in allowed:
+            raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+    if inner_loop == "paper" and context_sampling != "visit":
+        raise ValueError("inner_loop='paper' needs context_sampling='visit' (a visit's context starts empty)")
     for name, value in (
         ("episodes_per_task", episodes_per_task),
         ("task_batch_size", task_batch_size),
@@ -75,6 +92,8 @@ class MetaRLAlgorithm:
     :param context_batch_size: context transitions per task per gradient step
     :param context_capacity: transitions kept per task in the context buffer ``B_C`` (``None``: a whole visit,
         ``episodes_per_task`` times the env's episode length)
+    :param context_sampling: how training draws each task's context (:data:`CONTEXT_SAMPLINGS`)
+    :param inner_loop: which tasks a gradient step trains on (:data:`INNER_LOOPS`)
     :param require_tasks: ``ValueError`` unless the env has the task API
     :param replay_buffer_class: must be ``None`` or :class:`MultiTaskReplayBuffer`
     :param _init_setup_model: build the networks now
@@ -103,6 +122,8 @@ class MetaRLAlgorithm:
         context_batch_size: int,
         context_capacity: int | None,
         require_tasks: bool,
+        context_sampling: str = "uniform",
+        inner_loop: str = "multitask",
         replay_buffer_class: type | None = None,
         _init_setup_model: bool = True,
         **algorithm_kwargs: Any,
@@ -119,6 +140,8 @@ class MetaRLAlgorithm:
             context_batch_size,
             context_capacity,
             algorithm_kwargs.get("batch_size", 256),
+            context_sampling,
+            inner_loop,
         )
         env = maybe_make_env(env, algorithm_kwargs.get("verbose", 0))
         if env is not None:
@@ -131,8 +154,10 @@ class MetaRLAlgorithm:
         self.context_update = context_update
         self.task_batch_size = int(task_batch_size)
         self.context_batch_size = int(context_batch_size)
-        episode_length = episode_length_of(self.env) or DEFAULT_EPISODE_LENGTH
-        self.context_capacity = int(context_capacity or self.episodes_per_task * episode_length)
+        self.context_sampling = context_sampling
+        self.inner_loop = inner_loop
+        self.episode_length = episode_length_of(self.env) or DEFAULT_EPISODE_LENGTH
+        self.context_capacity = int(context_capacity or self.episodes_per_task * self.episode_length)
         #: training tasks (``None``: a single-task env without the task API)
         self.train_tasks: list[Task] | None = train_tasks_of(self.env, require=require_tasks)
         if _init_setup_model:
@@ -340,11 +365,59 @@ class MetaRLAlgorithm:
 
     # ----- adaptation (meta-test) ----------------------------------------------------------------------------------
     def run_adaptation_episodes(
-        self, env: VecEnv, tasks: Sequence[Task | None], n_episodes: int, deterministic: bool, sample_latent: bool
+        self,
+        env: VecEnv,
+        tasks: Sequence[Task | None],
+        n_episodes: int,
+        deterministic: bool,
+        sample_latent: bool,
+        exploration_episodes: int = 0,
+        fine_tune_steps: int = 0,
     ) -> np.ndarray:
         """See :func:`~sb3_dtsinfer.common.adaptation.run_posterior_episodes` (the posteriors are left in
         :attr:`task_posterior`)."""
-        return run_posterior_episodes(self, env, tasks, n_episodes, deterministic, sample_latent)
+        return run_posterior_episodes(
+            self, env, tasks, n_episodes, deterministic, sample_latent, exploration_episodes, fine_tune_steps
+        )
+
+    def fine_tune(self, transitions: Sequence[tuple[np.ndarray, ...]], gradient_steps: int) -> None:
+        """``gradient_steps`` steps of the training loss on one task's ``transitions`` ``(s, a, r, s', done)``
+        (buffer-scaled actions), which serve as both its RL batch and its context (meta-test fine-tuning from the
+        meta-parameters, paper section IV)."""
+        if not transitions:
+            raise ValueError("fine_tune needs at least one transition")
+        buffer = MultiTaskReplayBuffer(
+            len(transitions),
+            self.observation_space,  # type: ignore[attr-defined]
+            self.action_space,  # type: ignore[attr-defined]
+            self.device,
+            context_capacity=len(transitions),
+            seed=self.replay_buffer.rng.integers(2**32),
+        )
+        for obs, action, reward, next_obs, done in transitions:
+            buffer.add(obs[None], next_obs[None], action[None], np.array([reward]), np.array([done]), [{}])
+        if not hasattr(self, "_logger"):
+            self.set_logger(configure(None, []))  # type: ignore[attr-defined]
+        saved = self.replay_buffer, self.inner_loop
+        self.replay_buffer, self.inner_loop = buffer, "multitask"
+        try:
+            self.train(gradient_steps, self.batch_size)  # type: ignore[attr-defined]
+        finally:
+            self.replay_buffer, self.inner_loop = saved
+
+    @contextmanager
+    def restored_parameters(self) -> Iterator[None]:
+        """Inside, fine-tuning may change every network and optimizer: they are put back on exit."""
+        policy = copy.deepcopy(self.policy.state_dict())
+        optimizers = [copy.deepcopy(optimizer.state_dict()) for optimizer in self._optimizers()]
+        n_updates = self._n_updates  # type: ignore[has-type]
+        try:
+            yield
+        finally:
+            self.policy.load_state_dict(policy)
+            for optimizer, state in zip(self._optimizers(), optimizers, strict=True):
+                optimizer.load_state_dict(state)
+            self._n_updates = n_updates
 
     def adapt(
         self,
@@ -353,6 +426,7 @@ class MetaRLAlgorithm:
         task: Task | None = None,
         deterministic: bool = False,
         sample_latent: bool = True,
+        gradient_steps: int = 0,
     ) -> np.ndarray:
         """Adapt to a task: run episodes on it from the prior, keep all their transitions as context.
 
@@ -367,13 +441,18 @@ class MetaRLAlgorithm:
             episode, the first episode on a prior sample); ``False``: act on the posterior mean. From the fixed start
             state of PointNav the prior mean gives the same first trajectory for every task, which may leave the
             task ambiguous
+        :param gradient_steps: besides inferring ``z_c``, fine-tune the networks (from the meta-parameters they
+            hold) for that many gradient steps on the transitions of the first episode (:meth:`fine_tune`); the later
+            episodes and ``predict()`` act with the fine-tuned networks
         :return: ``(n_episodes,)`` episode returns (averaged over the sub-envs of a VecEnv)
         """
-        if n_episodes < 1:
-            raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
+        if n_episodes < 1 or gradient_steps < 0:
+            raise ValueError(f"n_episodes must be >= 1 and gradient_steps >= 0, got {n_episodes}, {gradient_steps}")
         vec_env = as_vec_env(env)
         tasks = [task] * vec_env.num_envs
-        returns = self.run_adaptation_episodes(vec_env, tasks, n_episodes, deterministic, sample_latent)
+        returns = self.run_adaptation_episodes(
+            vec_env, tasks, n_episodes, deterministic, sample_latent, fine_tune_steps=gradient_steps
+        )
         self.task_posterior = self.task_posterior.combined()
         self.refresh_acting_latent()
         return returns.mean(axis=0)
@@ -381,35 +460,72 @@ class MetaRLAlgorithm:
     # ----- training ------------------------------------------------------------------------------------------------
     def sample_meta_batch(self, batch_size: int) -> tuple[np.ndarray, int, TaskBatch]:
         """A meta-batch: ``task_batch_size`` tasks (at most ``batch_size``) with ``batch_size // n_tasks`` RL
-        transitions each.
+        transitions each. The tasks are random tasks with data (``inner_loop="multitask"``) or the tasks the
+        environments visit now, repeated (``"paper"``: each visit's inner loop trains on its own ``B_Tj``; at the one
+        step between two visits, before the new task has data, random tasks).
 
         :return: ``(task_ids, per_task, batch)``
         """
         n_tasks = min(self.task_batch_size, batch_size)
         per_task = batch_size // n_tasks
-        task_ids = self.replay_buffer.sample_tasks(n_tasks)
+        visited = self.task_schedule.task_ids if self.inner_loop == "paper" else np.zeros(0, dtype=np.int64)
+        visited = visited[self.replay_buffer.transitions.sizes[visited] > 0]  # a visit's first step: none yet
+        task_ids = np.resize(visited, n_tasks) if len(visited) else self.replay_buffer.sample_tasks(n_tasks)
         return task_ids, per_task, self.replay_buffer.sample_task_batch(task_ids, per_task, self._vec_normalize_env)
 
-    def infer_batch_task_latent(self, task_ids: np.ndarray) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        """Eq. (1): ``z_c ~ q(z_c | c)`` per task from a context batch of its buffer ``B_C``, with the KL and std.
+    def acting_context_sizes(self, task_ids: np.ndarray) -> np.ndarray:
+        """How many of its visit's first transitions each task's training posterior uses: sizes the agent acts on.
 
-        With ``context_update="step"`` each task's context keeps a uniformly random number (0 to
-        ``context_batch_size``) of its transitions, so the critic learns from the posteriors seen inside an episode.
+        ``context_update="episode"``: a whole number of episodes, uniform from 1 to as many as the task's context
+        holds (a visit still in its first episode: what it has); ``"step"``: uniform from 0 to all of it.
+        """
+        stored = self.replay_buffer.context.sizes[task_ids]
+        rng = self.replay_buffer.rng
+        if self.context_update == "step":
+            return (rng.random(len(stored)) * (stored + 1)).astype(np.int64)
+        episodes = stored // self.episode_length
+        drawn = 1 + (rng.random(len(stored)) * np.maximum(episodes, 1)).astype(np.int64)
+        return np.where(episodes >= 1, drawn * self.episode_length, stored)
+
+    def sample_batch_posterior(self, task_ids: np.ndarray) -> tuple[th.Tensor, th.Tensor]:
+        """Eq. (1): ``q(z_c | c)`` of each task from a context of its buffer ``B_C``, with the encoder's gradient.
+
+        ``context_sampling="visit"``: the context is the visit's first ``k`` transitions, ``k`` from
+        :meth:`acting_context_sizes`, so that training sees the posteriors the agent acts on; at most
+        ``context_batch_size`` of them are drawn without replacement and each counts ``k / drawn`` times (the
+        natural parameters of the product are then those of all ``k`` in expectation). ``"uniform"``:
+        ``context_batch_size`` transitions with replacement, each counted once (with ``context_update="step"`` a
+        random number of them, 0 to all).
+
+        :return: posterior means and variances, each ``(n_tasks, z_c_dim)``
+        """
+        n_rows, device = self.context_batch_size, self.device
+        if self.context_sampling == "visit":
+            sizes = self.acting_context_sizes(task_ids)
+            context, n_drawn = self.replay_buffer.sample_visit_context(task_ids, n_rows, sizes, self._vec_normalize_env)
+            counts = th.as_tensor(sizes / np.maximum(n_drawn, 1), dtype=th.float32, device=device).unsqueeze(1)
+            drawn = th.as_tensor(n_drawn, device=device).unsqueeze(1)
+            weights = (th.arange(n_rows, device=device) < drawn).float() * counts
+        else:
+            context = self.replay_buffer.sample_context(task_ids, n_rows, self._vec_normalize_env)
+            weights = None
+            if self.context_update == "step":
+                sizes = th.randint(0, n_rows + 1, (len(task_ids), 1), device=device)
+                weights = (th.arange(n_rows, device=device) < sizes).float()
+        rows = context_rows(context.observations, context.actions, context.rewards, context.next_observations)
+        return self.policy.task_encoder.posterior(rows, weights)
+
+    def infer_batch_task_latent(self, task_ids: np.ndarray) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """``z_c ~ q(z_c | c)`` per task (:meth:`sample_batch_posterior`), its KL to the prior and the mean std.
 
         :return: ``(z_c, KL to the prior per task, mean posterior std)``; ``z_c`` is ``(n_tasks, z_c_dim)``, with the
             gradient into the encoder
         """
-        n_tasks = len(task_ids)
         if not self.uses_task_inference:
+            n_tasks = len(task_ids)
             empty = th.zeros(n_tasks, 0, device=self.device)
             return empty, th.zeros(n_tasks, device=self.device), th.zeros((), device=self.device)
-        context = self.replay_buffer.sample_context(task_ids, self.context_batch_size, self._vec_normalize_env)
-        rows = context_rows(context.observations, context.actions, context.rewards, context.next_observations)
-        weights = None
-        if self.context_update == "step":
-            sizes = th.randint(0, self.context_batch_size + 1, (n_tasks, 1), device=self.device)
-            weights = (th.arange(self.context_batch_size, device=self.device) < sizes).float()
-        mean, variance = self.policy.task_encoder.posterior(rows, weights)
+        mean, variance = self.sample_batch_posterior(task_ids)
         z_c = mean + variance.sqrt() * th.randn_like(mean)
         return z_c, kl_to_standard_normal(mean, variance), variance.sqrt().mean()
 

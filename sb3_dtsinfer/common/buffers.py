@@ -245,6 +245,28 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         """``n_per_task`` context transitions of each task in ``task_ids``."""
         return self._to_batch(self.context, task_ids, n_per_task, env)
 
+    def sample_visit_context(
+        self, task_ids: np.ndarray, n_per_task: int, prefix_sizes: np.ndarray, env: VecNormalize | None = None
+    ) -> tuple[TaskBatch, np.ndarray]:
+        """Context transitions drawn *without replacement* from the first ``prefix_sizes[i]`` of each task's visit.
+
+        The context buffer of a task holds its current (or last) visit in order, so its first ``k`` transitions are
+        exactly the context the agent acted on after ``k`` steps of the visit.
+
+        :param task_ids: the tasks
+        :param n_per_task: rows per task; a task with a shorter prefix fills the rest of its row with unused padding
+        :param prefix_sizes: ``k`` per task (at most the task's stored context)
+        :param env: the VecNormalize wrapper, if any
+        :return: ``(batch, n_drawn)``: the ``(n_tasks, n_per_task)`` batch and, per task, how many of its rows are
+            real transitions of the prefix (``min(k, n_per_task)``, the first ones)
+        """
+        task_ids = np.asarray(task_ids, dtype=np.int64)
+        prefix_sizes = np.minimum(np.asarray(prefix_sizes, dtype=np.int64), self.context.sizes[task_ids])
+        keys = self.rng.random((len(task_ids), self.context.capacity))
+        keys[np.arange(self.context.capacity)[None, :] >= prefix_sizes[:, None]] = 2.0  # outside the prefix: last
+        positions = np.argsort(keys, axis=1)[:, :n_per_task]
+        return self._batch_at(self.context, task_ids, positions, env), np.minimum(prefix_sizes, n_per_task)
+
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
         """SB3-compatible flat sample: transitions drawn over all tasks with data, task labels discarded."""
         batch = self.sample_task_batch(self.sample_tasks(batch_size), 1, env)
@@ -257,9 +279,12 @@ class MultiTaskReplayBuffer(ReplayBuffer):
 
     def _to_batch(self, store: TaskStore, task_ids: np.ndarray, n_per_task: int, env: VecNormalize | None) -> TaskBatch:
         task_ids = np.asarray(task_ids, dtype=np.int64)
-        obs, actions, next_obs, dones, rewards = store.gather(
-            task_ids, store.sample_indices(task_ids, n_per_task, self.rng)
-        )
+        return self._batch_at(store, task_ids, store.sample_indices(task_ids, n_per_task, self.rng), env)
+
+    def _batch_at(
+        self, store: TaskStore, task_ids: np.ndarray, positions: np.ndarray, env: VecNormalize | None
+    ) -> TaskBatch:
+        obs, actions, next_obs, dones, rewards = store.gather(task_ids, positions)
         return TaskBatch(
             self.to_torch(self._normalize_obs(obs, env)),
             self.to_torch(actions),

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib
 import os
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 
 import gymnasium as gym
@@ -31,12 +32,20 @@ class AdaptationResult:
     :ivar tasks: the evaluated tasks, in row order
     :ivar all_returns: ``(n_repeats, n_tasks, n_episodes)`` before averaging
     :ivar latents: ``(n_repeats, n_tasks, z_c_dim)`` posterior means after the last episode
+    :ivar exploration_episodes: how many of the first episodes only explored (on a prior sample, before the
+        posterior was first inferred; PEARL's protocol: 2); the later ones are the adapted returns
     """
 
     returns: np.ndarray
     tasks: list[Task]
     all_returns: np.ndarray
     latents: np.ndarray = field(repr=False)
+    exploration_episodes: int = 0
+
+    @property
+    def adapted_mean(self) -> float:
+        """Mean return over the episodes after exploration (all episodes without an exploration phase)."""
+        return float(self.returns[:, self.exploration_episodes :].mean())
 
     @property
     def mean(self) -> np.ndarray:
@@ -61,8 +70,15 @@ def evaluate_adaptation(
     deterministic: bool = True,
     n_repeats: int = 1,
     sample_latent: bool = True,
+    exploration_episodes: int = 0,
+    fine_tune_steps: int = 0,
 ) -> AdaptationResult:
     """Meta-test returns by episode index on each task, starting from the prior (PEARL's protocol).
+
+    By default the posterior is re-inferred from the first episode on (after each episode, or each step with
+    ``context_update="step"``). PEARL's reference evaluates with ``exploration_episodes=2``: two trajectories on one
+    prior sample collect context, the posterior over both is then inferred, and the following episodes are reported
+    as the adapted return (:attr:`AdaptationResult.adapted_mean`).
 
     :param model: a trained (or loaded) meta-RL model, or a baseline without task inference (see :class:`EpisodicAgent`)
     :param env: a plain env or a VecEnv (wrappers such as the noise models are fine); sub-envs run tasks in parallel
@@ -72,10 +88,17 @@ def evaluate_adaptation(
     :param n_repeats: repetitions of the whole protocol (returns are averaged)
     :param sample_latent: act on a posterior sample ``z_c = mean + std * eps`` (one ``eps`` per episode, PEARL's
         posterior sampling); ``False``: on the posterior mean
-    :return: an :class:`AdaptationResult`; the model's own posteriors and ``z_c`` are left as they were
+    :param exploration_episodes: episodes on one prior sample before the posterior is first inferred (``<
+        n_episodes``)
+    :param fine_tune_steps: per task, after the exploration episodes (or the first episode), that many gradient
+        steps on the task's transitions besides inferring ``z_c`` (see ``MetaRLAlgorithm.fine_tune``); the networks
+        are put back before the next task
+    :return: an :class:`AdaptationResult`; the model's own posteriors, ``z_c`` and networks are left as they were
     """
     if n_episodes < 1 or n_repeats < 1:
         raise ValueError(f"n_episodes and n_repeats must be >= 1, got {n_episodes} and {n_repeats}")
+    if not 0 <= exploration_episodes < n_episodes:
+        raise ValueError(f"exploration_episodes must be in [0, n_episodes - 1], got {exploration_episodes}")
     vec_env = as_vec_env(env)
     if tasks is None:
         tasks = vec_env.get_attr("test_tasks", indices=[0])[0]
@@ -88,14 +111,17 @@ def evaluate_adaptation(
             repeat_returns, repeat_latents = [], []
             for start in range(0, len(tasks), n_envs):
                 group: list[Task | None] = list(tasks[start : start + n_envs])
-                returns = agent.run_adaptation_episodes(vec_env, group, n_episodes, deterministic, sample_latent)
+                with agent.restored_parameters() if fine_tune_steps else nullcontext():
+                    returns = agent.run_adaptation_episodes(
+                        vec_env, group, n_episodes, deterministic, sample_latent, exploration_episodes, fine_tune_steps
+                    )
                 latent = agent.posterior_means()
                 repeat_returns.append(returns[: len(group)])
                 repeat_latents.append(latent[: len(group)])
             all_returns.append(np.concatenate(repeat_returns))
             latents.append(np.concatenate(repeat_latents))
     stacked = np.stack(all_returns)
-    return AdaptationResult(stacked.mean(axis=0), tasks, stacked, np.stack(latents))
+    return AdaptationResult(stacked.mean(axis=0), tasks, stacked, np.stack(latents), exploration_episodes)
 
 
 def task_readout_r2(latents: np.ndarray, task_arrays: np.ndarray, n_neighbors: int = 3) -> float:
@@ -149,6 +175,8 @@ class MetaEvalCallback(BaseCallback):
     :param n_tasks: the first ``n_tasks`` test tasks (``None``: all)
     :param deterministic: deterministic actions
     :param sample_latent: posterior sampling while adapting (see :func:`evaluate_adaptation`)
+    :param exploration_episodes: episodes that only explore before the posterior is inferred (PEARL's: 2)
+    :param seed: seed of the evaluation env, set before every evaluation (``None``: the model's seed)
     :param best_model_save_path: folder of ``best_model.zip`` (``None``: not saved)
     :param log_path: folder of ``evaluations.npz`` (``None``: not written)
     :param verbose: 1: print each evaluation
@@ -163,6 +191,8 @@ class MetaEvalCallback(BaseCallback):
         n_tasks: int | None = None,
         deterministic: bool = True,
         sample_latent: bool = True,
+        exploration_episodes: int = 0,
+        seed: int | None = None,
         best_model_save_path: str | None = None,
         log_path: str | None = None,
         verbose: int = 1,
@@ -177,6 +207,8 @@ class MetaEvalCallback(BaseCallback):
         self.eval_env = as_vec_env(eval_env)
         if n_episodes < 1:
             raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
+        if not 0 <= exploration_episodes < n_episodes:
+            raise ValueError(f"exploration_episodes must be in [0, n_episodes - 1], got {exploration_episodes}")
         self.tasks = [dict(task) for task in self.eval_env.get_attr("test_tasks", indices=[0])[0][:n_tasks]]
         if not self.tasks:
             raise ValueError("MetaEvalCallback needs at least one test task")
@@ -187,6 +219,8 @@ class MetaEvalCallback(BaseCallback):
         self.n_episodes = n_episodes
         self.deterministic = deterministic
         self.sample_latent = sample_latent
+        self.exploration_episodes = exploration_episodes
+        self.seed = seed
         self.best_model_save_path = best_model_save_path
         self.log_path = log_path
         self.best_final_return = -np.inf
@@ -194,6 +228,8 @@ class MetaEvalCallback(BaseCallback):
         self.evaluations_results: list[np.ndarray] = []
 
     def _init_callback(self) -> None:
+        if self.seed is None:
+            self.seed = self.model.seed
         for folder in (self.best_model_save_path, self.log_path):
             if folder is not None:
                 os.makedirs(folder, exist_ok=True)
@@ -205,6 +241,7 @@ class MetaEvalCallback(BaseCallback):
 
     def evaluate(self) -> AdaptationResult:
         """Run one meta-test evaluation now, log it, save the best model and the evaluations."""
+        self.eval_env.seed(self.seed)
         result = evaluate_adaptation(
             self.model,
             self.eval_env,
@@ -212,6 +249,7 @@ class MetaEvalCallback(BaseCallback):
             tasks=self.tasks,
             deterministic=self.deterministic,
             sample_latent=self.sample_latent,
+            exploration_episodes=self.exploration_episodes,
         )
         for episode, value in enumerate(result.mean, start=1):
             self.logger.record(f"meta_eval/return_ep{episode}", float(value))

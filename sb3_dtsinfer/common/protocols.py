@@ -44,9 +44,20 @@ class AdaptingAgent(Protocol):
         ...
 
     def run_adaptation_episodes(
-        self, env: VecEnv, tasks: Sequence[Task | None], n_episodes: int, deterministic: bool, sample_latent: bool
+        self,
+        env: VecEnv,
+        tasks: Sequence[Task | None],
+        n_episodes: int,
+        deterministic: bool,
+        sample_latent: bool,
+        exploration_episodes: int = 0,
+        fine_tune_steps: int = 0,
     ) -> np.ndarray:
         """Run ``n_episodes`` episodes per sub-env from the prior; ``(env.num_envs, n_episodes)`` returns."""
+        ...
+
+    def restored_parameters(self) -> AbstractContextManager[None]:
+        """A context on whose exit the networks fine-tuned inside it are put back."""
         ...
 
     def posterior_means(self) -> np.ndarray:
@@ -66,6 +77,10 @@ class TaskInferenceAgent(AdaptingAgent, Protocol):
 
     def predict(self, observation: np.ndarray, deterministic: bool = False) -> tuple[np.ndarray, Any]:
         """SB3's ``predict``: actions for ``observation`` on the acting latent."""
+        ...
+
+    def fine_tune(self, transitions: Sequence[tuple[np.ndarray, ...]], gradient_steps: int) -> None:
+        """Gradient steps of the training loss on one task's transitions ``(s, a, r, s', done)``."""
         ...
 
     def reset_task_inference(self, n_envs: int) -> None:

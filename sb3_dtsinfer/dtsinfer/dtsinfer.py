@@ -70,6 +70,14 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         ``episodes_per_task`` times the env's episode length)
     :param context_update: ``"episode"`` (default, PEARL): re-infer ``z_c`` between episodes; ``"step"``: after every
         transition (the paper's ``z_ct``). On PointNav "episode" adapted better (``docs/pointnav_investigation.md``)
+    :param context_sampling: how training draws each task's context: ``"visit"`` (default) the first transitions
+        of the task's visit, a whole number of episodes as the agent acts on them, drawn without replacement (the
+        posteriors of training and acting then match); ``"uniform"``: ``context_batch_size`` transitions of the
+        visit with replacement, as PEARL's reference (``benchmarks/posterior_match.py`` compares them)
+    :param inner_loop: ``"multitask"`` (default): each gradient step trains on ``task_batch_size`` random tasks;
+        ``"paper"``: on the task being visited only (Algorithm 1: the inner loop of task ``j`` samples ``B_Tj``
+        and ``B_C`` of task ``j``; with several envs, the tasks they visit), the parameters it reaches enter the
+        blend of eqs. 5-8 at the visit's end
     :param episodes_per_task: episodes of one task's inner training before moving to another task. With 2 (default)
         and ``context_update="episode"`` each visit acts once on a prior sample and once on the posterior of the
         first episode, PEARL's protocol
@@ -121,6 +129,8 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         context_batch_size: int = 32,
         context_capacity: int | None = None,
         context_update: str = "episode",
+        context_sampling: str = "visit",
+        inner_loop: str = "multitask",
         episodes_per_task: int = 2,
         meta_tau: float = 0.5,
         meta_tasks_per_blend: int = 1,
@@ -166,6 +176,8 @@ class DTSInfer(MetaRLAlgorithm, TD3):
             context_batch_size=context_batch_size,
             context_capacity=context_capacity,
             require_tasks=use_task_inference,
+            context_sampling=context_sampling,
+            inner_loop=inner_loop,
             replay_buffer_class=replay_buffer_class,
             _init_setup_model=_init_setup_model,
             learning_rate=learning_rate,

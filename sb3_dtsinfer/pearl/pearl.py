@@ -54,6 +54,8 @@ class PEARL(MetaRLAlgorithm, SAC):
     :param task_batch_size: tasks per gradient step (PEARL's meta-batch: 16)
     :param context_batch_size: context transitions per task per gradient step (PEARL: 100)
     :param context_capacity: transitions kept per task in its encoder buffer (``None``: a whole visit)
+    :param context_sampling: ``"uniform"`` (PEARL's reference): ``context_batch_size`` transitions of the encoder
+        buffer with replacement; ``"visit"``: as DTSInfer's default (see :class:`~sb3_dtsinfer.DTSInfer`)
     :param prior_episodes: episodes of a visit on prior samples, into both buffers (PEARL: 400 steps = 2)
     :param posterior_episodes: episodes of a visit on posterior samples, into both buffers (PEARL: 0 on most envs)
     :param extra_rl_episodes: episodes of a visit on posterior samples, into the RL buffer only (PEARL: 600 steps = 3)
@@ -90,6 +92,7 @@ class PEARL(MetaRLAlgorithm, SAC):
         task_batch_size: int = 16,
         context_batch_size: int = 100,
         context_capacity: int | None = None,
+        context_sampling: str = "uniform",
         prior_episodes: int = 2,
         posterior_episodes: int = 0,
         extra_rl_episodes: int = 3,
@@ -124,6 +127,7 @@ class PEARL(MetaRLAlgorithm, SAC):
             context_batch_size=context_batch_size,
             context_capacity=context_capacity,
             require_tasks=True,
+            context_sampling=context_sampling,
             _init_setup_model=_init_setup_model,
             learning_rate=learning_rate,
             buffer_size=buffer_size,

@@ -18,7 +18,7 @@ import yaml
 from rich.progress import Progress
 
 from sb3_dtsinfer.evaluate import NOISE_MODELS, evaluate_under_noise
-from sb3_dtsinfer.reproduce.plan import N_EPISODES, RunSpec, run_hyperparameters
+from sb3_dtsinfer.reproduce.plan import EXPLORATION_EPISODES, N_EPISODES, RunSpec, run_hyperparameters
 
 if TYPE_CHECKING:
     from sb3_dtsinfer.common.evaluation import AdaptationResult
@@ -125,7 +125,14 @@ def train_and_evaluate(
     model = rl_zoo3.utils.ALGOS[spec.zoo_algo].load(model_path, device="cpu")
     wrapper = class_by_name(entry["env_wrapper"]) if "env_wrapper" in entry else None
     results = evaluate_under_noise(
-        model, spec.env, list(noises), N_EPISODES, seed=spec.seed, n_tasks=n_tasks, env_wrapper=wrapper
+        model,
+        spec.env,
+        list(noises),
+        N_EPISODES,
+        seed=spec.seed,
+        n_tasks=n_tasks,
+        env_wrapper=wrapper,
+        exploration_episodes=EXPLORATION_EPISODES,
     )
     return wall_seconds, results
 

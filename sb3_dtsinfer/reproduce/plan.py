@@ -55,6 +55,8 @@ SMOKE_POLICY = {
     "ppo_lstm": "dict(net_arch=[32], lstm_hidden_size=16)",
 }
 N_EPISODES = 3
+#: Of them, how many only explore before the posterior is first inferred (see ``evaluate_adaptation``).
+EXPLORATION_EPISODES = 0
 #: Evaluations of the learning curve per run (small and smoke budgets).
 N_EVALUATIONS = 5
 #: The paper's numbers (average return of a 200-step episode after 1M steps, Tables I and II).

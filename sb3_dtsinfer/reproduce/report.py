@@ -11,7 +11,7 @@ import numpy as np
 
 from sb3_dtsinfer.evaluate import NOISE_MODELS
 from sb3_dtsinfer.reproduce.execute import RunResult
-from sb3_dtsinfer.reproduce.plan import EXPERIMENTS, N_EPISODES, PAPER_ABLATION, PAPER_COMPARISON
+from sb3_dtsinfer.reproduce.plan import EXPERIMENTS, EXPLORATION_EPISODES, N_EPISODES, PAPER_ABLATION, PAPER_COMPARISON
 
 
 def write_results_csv(results: Sequence[RunResult], path: Path) -> Path:
@@ -253,6 +253,11 @@ def write_report(results: Sequence[RunResult], experiments: Sequence[str], out: 
         "",
         "Written by `python -m sb3_dtsinfer.reproduce`. Every number was measured by the runs listed in "
         "`results.csv`; the paper's numbers are quoted from its Tables I and II (1M steps).",
+        "",
+        f"Evaluation protocol: {N_EPISODES} episodes on each held-out (meta-test) task, one after another from the "
+        f"prior, the posterior re-inferred after each episode; the first {EXPLORATION_EPISODES} only explore "
+        "(`exploration_episodes`; PEARL's reference explores 2 and reports the next one). The paper's Table I "
+        "reports training-task returns; every return here is a held-out task's.",
         "",
     ]
     for experiment in experiments:

@@ -77,3 +77,17 @@ def test_unknown_task_and_empty_buffer_errors() -> None:
 def test_single_task_env_without_task_api() -> None:
     index = TaskIndex(None)
     assert len(index) == 1 and index.indices_from_infos([{}, {}]).tolist() == [0, 0]
+
+
+def test_visit_contexts_are_prefixes_drawn_without_replacement() -> None:
+    buffer = _buffer(context_capacity=10)
+    for step in range(10):
+        _add(buffer, (0, 2), float(step))  # task 0's visit: rewards 0, 1, ..., 9 in order
+    batch, n_drawn = buffer.sample_visit_context(np.array([0, 0, 2]), 4, np.array([6, 2, 10]))
+    assert n_drawn.tolist() == [4, 2, 4]
+    first = batch.rewards[0].numpy()
+    assert len(set(first.tolist())) == 4 and (first < 6).all(), "4 distinct transitions of the first 6"
+    assert sorted(batch.rewards[1, :2].tolist()) == [0.0, 1.0], "a prefix of 2: both, once each"
+    assert (batch.rewards[2] <= 0).all(), "task 2's own context"
+    _, clipped = buffer.sample_visit_context(np.array([1]), 4, np.array([5]))
+    assert clipped.tolist() == [0], "a task without context: nothing drawn"

@@ -1,0 +1,109 @@
+"""PointNav adaptation of DTSInfer variants against the oracle: the measurements of the fidelity issue.
+
+Usage: ``python benchmarks/pointnav_fidelity.py VARIANT SEED [--steps 100000] [--out benchmarks/results/fidelity]``
+
+Variants (DTSInfer on ``MultiTaskPointNav-v0``, nets 128-128, one torch thread, else the package defaults):
+
+- ``default``: the defaults (visit contexts, multi-task inner loop, meta prior);
+- ``paper``: ``inner_loop="paper"`` (Algorithm 1's per-task inner loop);
+- ``no_prior``: ``use_meta_prior=False`` (Table II "w/o prior");
+- ``uniform``: ``context_sampling="uniform"`` (training contexts as before the fidelity issue);
+- ``oracle``: the goal in the observation (``oracle=True``) and task inference, state inference and the meta prior
+  off: TD3 (with DTSInfer's ``action_l2``) that sees the task, the upper bound.
+
+Each run trains ``--steps`` steps, saves ``<out>/<variant>_seed<k>.zip`` (not committed) and writes
+``<out>/<variant>_seed<k>.json``: the adaptation curve on the 20 held-out goals (5 episodes from the prior,
+posterior sampling, deterministic actions), its per-task returns, the task read-out R^2 of the final posterior
+means, and the posterior std of training (``sample_batch_posterior`` on 50 meta-batches) beside those the agent acts
+on after 1 and 2 episodes of context.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+from sb3_dtsinfer import DTSInfer
+from sb3_dtsinfer.common.env_utils import as_vec_env
+from sb3_dtsinfer.common.evaluation import evaluate_adaptation, task_readout_r2
+
+POINT = "MultiTaskPointNav-v0"
+VARIANTS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "paper": {"inner_loop": "paper"},
+    "no_prior": {"use_meta_prior": False},
+    "uniform": {"context_sampling": "uniform"},
+    "oracle": {"use_task_inference": False, "use_state_inference": False, "use_meta_prior": False},
+}
+
+
+def posterior_std(model: DTSInfer, tasks: list[dict]) -> dict[str, float]:
+    """Mean posterior std of training contexts and of the acting posteriors after 1 and 2 episodes of context."""
+    with th.no_grad():
+        training = [
+            model.sample_batch_posterior(model.replay_buffer.sample_tasks(model.task_batch_size))[1].sqrt().mean(1)
+            for _ in range(50)
+        ]
+    stds = {"training": float(th.cat(training).mean())}
+    env = as_vec_env(gym.make(POINT))
+    for n_episodes in (1, 2):
+        with model.separate_task_inference():
+            per_task = []
+            for task in tasks:
+                model.run_adaptation_episodes(env, [task], n_episodes, deterministic=True, sample_latent=True)
+                per_task.append(float(model.posterior()[1].sqrt().mean()))
+        stds[f"acting_after_{n_episodes}_episodes"] = float(np.mean(per_task))
+    return stds
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("variant", choices=sorted(VARIANTS))
+    parser.add_argument("seed", type=int)
+    parser.add_argument("--steps", type=int, default=100_000)
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/fidelity"))
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    args.out.mkdir(parents=True, exist_ok=True)
+    oracle = args.variant == "oracle"
+    model = DTSInfer(
+        "MlpPolicy",
+        gym.make(POINT, oracle=oracle),
+        seed=args.seed,
+        policy_kwargs={"net_arch": [128, 128]},
+        **VARIANTS[args.variant],
+    )
+    start = time.perf_counter()
+    model.learn(args.steps)
+    seconds = time.perf_counter() - start
+    name = f"{args.variant}_seed{args.seed}"
+    model.save(args.out / f"{name}.zip")
+    eval_env = gym.make(POINT, oracle=oracle)
+    tasks = eval_env.unwrapped.test_tasks
+    result = evaluate_adaptation(model, eval_env, n_episodes=5, tasks=tasks)
+    record: dict[str, Any] = {
+        "variant": args.variant,
+        "seed": args.seed,
+        "steps": args.steps,
+        "train_seconds": round(seconds, 1),
+        "returns_by_episode": result.mean.round(2).tolist(),
+        "per_task_returns": result.returns.round(2).tolist(),
+        "task_blind": float(np.mean([-200 * np.square(task["goal"]).sum() for task in tasks])),
+    }
+    if model.uses_task_inference:
+        goals = np.array([task["goal"] for task in tasks])
+        record["task_readout_r2"] = task_readout_r2(result.latents[0], goals)
+        record["posterior_std"] = posterior_std(model, tasks)
+    (args.out / f"{name}.json").write_text(json.dumps(record, indent=1))
+    print(json.dumps({key: value for key, value in record.items() if key != "per_task_returns"}))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,169 @@
+"""MetaRLAlgorithm: training contexts like acting ones, the inner loops, seeds, fine-tuning, devices."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_dtsinfer import DTSInfer, MetaEvalCallback, evaluate_adaptation
+from sb3_dtsinfer.common.task_encoder import context_rows
+
+POINT = "MultiTaskPointNav-v0"
+
+
+def test_context_capacity_is_one_visit_by_default(tiny_kwargs) -> None:
+    assert DTSInfer(POINT, **tiny_kwargs(episodes_per_task=3)).context_capacity == 3 * 200
+    assert DTSInfer(POINT, **tiny_kwargs(context_capacity=50)).context_capacity == 50
+
+
+def test_acting_context_sizes_are_whole_episodes_or_any_step(tiny_kwargs) -> None:
+    model = DTSInfer(POINT, **tiny_kwargs(learning_starts=800))
+    model.learn(800)  # random actions, two visits of two episodes
+    sizes = model.replay_buffer.context.sizes
+    full = np.flatnonzero(sizes == 400)
+    assert len(full) >= 1
+    drawn = np.concatenate([model.acting_context_sizes(full) for _ in range(50)])
+    assert set(drawn.tolist()) == {200, 400}, "after one or two whole episodes, as the agent acts"
+    model.replay_buffer.context.sizes[full[0]] = 150
+    assert model.acting_context_sizes(full[:1]).tolist() == [150], "a visit in its first episode: what it has"
+    model.replay_buffer.context.sizes[full[0]] = 400
+    model.context_update = "step"
+    steps = np.concatenate([model.acting_context_sizes(full[:1]) for _ in range(200)])
+    assert steps.min() >= 0 and steps.max() <= 400 and len(set(steps.tolist())) > 50, "any step of the visit"
+
+
+@pytest.mark.parametrize("context_batch_size", [400, 16])
+def test_training_posterior_is_the_posterior_of_the_visit_prefix(tiny_kwargs, context_batch_size: int) -> None:
+    """With every prefix transition drawn it is exactly the acting posterior; with fewer, each counts k / drawn."""
+    model = DTSInfer(POINT, **tiny_kwargs(learning_starts=400, context_batch_size=context_batch_size))
+    model.learn(400)
+    task = np.flatnonzero(model.replay_buffer.context.sizes == 400)[:1]
+    model.acting_context_sizes = lambda task_ids: np.full(len(task_ids), 200)  # type: ignore[method-assign]
+    with th.no_grad():
+        mean, variance = model.sample_batch_posterior(task)
+        store = model.replay_buffer.context
+        obs, actions, next_obs, _, rewards = (th.as_tensor(field) for field in store.gather(task, np.arange(200)[None]))
+        exact_mean, exact_variance = model.policy.task_encoder.posterior(context_rows(obs, actions, rewards, next_obs))
+    if context_batch_size >= 200:
+        th.testing.assert_close(mean, exact_mean)
+        th.testing.assert_close(variance, exact_variance)
+    else:  # same order of precision as the 200 transitions, not as 16 of them
+        ratio = (1 / variance - 1) / (1 / exact_variance - 1)
+        assert ((ratio > 0.5) & (ratio < 2.0)).all(), ratio
+
+
+def test_uniform_contexts_keep_pearl_s_sampling(tiny_kwargs) -> None:
+    model = DTSInfer(POINT, **tiny_kwargs(learning_starts=400, context_sampling="uniform", context_batch_size=8))
+    model.learn(400)
+    task = np.flatnonzero(model.replay_buffer.context.sizes)[:1]
+    with th.no_grad():
+        variance = model.sample_batch_posterior(task)[1]
+        factors = model.policy.task_encoder(th.zeros(1, 7))[1]
+    assert variance.shape == (1, 3) and (variance > 0).all() and factors.shape == (1, 3)
+    with pytest.raises(ValueError, match="context_sampling"):
+        DTSInfer(POINT, **tiny_kwargs(context_sampling="sometimes"))
+    with pytest.raises(ValueError, match="needs context_sampling='visit'"):
+        DTSInfer(POINT, **tiny_kwargs(context_sampling="uniform", inner_loop="paper"))
+
+
+def test_paper_inner_loop_trains_on_the_visited_task_only(tiny_kwargs) -> None:
+    model = DTSInfer(POINT, **tiny_kwargs(inner_loop="paper", learning_starts=200))
+    sampled: list[tuple[set[int], int]] = []
+    sample = model.sample_meta_batch
+
+    def recording(batch_size: int):
+        task_ids, per_task, batch = sample(batch_size)
+        sampled.append((set(task_ids.tolist()), int(model.task_schedule.task_ids[0])))
+        return task_ids, per_task, batch
+
+    model.sample_meta_batch = recording  # type: ignore[method-assign]
+    model.learn(1000)
+    on_visited = [tasks == {visited} for tasks, visited in sampled]
+    assert len(sampled) == 800 and sum(on_visited) >= 800 - 3, "only the visit's task (but at a visit's first step)"
+    assert len({visited for _, visited in sampled}) >= 2, "the inner loop follows the visits"
+    with pytest.raises(ValueError, match="inner_loop"):
+        DTSInfer(POINT, **tiny_kwargs(inner_loop="sometimes"))
+
+
+def test_streams_are_independent_and_the_schedule_is_saved(tiny_kwargs, tmp_path: Path) -> None:
+    model = DTSInfer(POINT, **tiny_kwargs())
+    fresh = DTSInfer(POINT, **tiny_kwargs())
+    assert model.replay_buffer.rng.random() != model.task_schedule.rng.random(), "two streams, not one twice"
+    model.learn(400)
+    model.save(tmp_path / "model.zip")
+    loaded = DTSInfer.load(tmp_path / "model.zip", env=gym.make(POINT))
+    assert loaded.task_schedule.rng.bit_generator.state == model.task_schedule.rng.bit_generator.state
+    assert loaded.task_schedule.rng.bit_generator.state != fresh.task_schedule.rng.bit_generator.state
+    assert loaded.task_schedule.rng.integers(1000) == model.task_schedule.rng.integers(1000)
+
+
+def test_same_seed_same_evaluation_curve(tiny_kwargs) -> None:
+    curves = []
+    for _ in range(2):
+        model = DTSInfer(POINT, **tiny_kwargs())
+        callback = MetaEvalCallback(POINT, eval_freq=150, n_episodes=2, n_tasks=3, verbose=0)
+        model.learn(300, callback=callback)
+        curves.append(np.array(callback.evaluations_results))
+    assert curves[0].shape == (2, 3, 2)
+    np.testing.assert_array_equal(curves[0], curves[1])
+
+
+def test_exploration_episodes_act_on_one_prior_sample(tiny_kwargs) -> None:
+    model = DTSInfer(POINT, **tiny_kwargs())
+    model.learn(300)
+    env = gym.make(POINT)
+    tasks = env.unwrapped.test_tasks[:3]
+    result = evaluate_adaptation(model, env, n_episodes=3, tasks=tasks, exploration_episodes=2)
+    np.testing.assert_array_equal(result.returns[:, 0], result.returns[:, 1], err_msg="the same z from the same start")
+    assert result.exploration_episodes == 2 and result.adapted_mean == pytest.approx(result.returns[:, 2].mean())
+    with pytest.raises(ValueError, match="exploration_episodes"):
+        evaluate_adaptation(model, env, n_episodes=2, tasks=tasks, exploration_episodes=2)
+
+
+def test_fine_tuning_adapts_the_networks_and_evaluation_puts_them_back(tiny_kwargs) -> None:
+    model = DTSInfer(POINT, **tiny_kwargs())
+    model.learn(300)
+    env = gym.make(POINT)
+    task = env.unwrapped.test_tasks[0]
+    before = {name: tensor.clone() for name, tensor in model.policy.state_dict().items()}
+    n_updates = model._n_updates
+    evaluate_adaptation(model, env, n_episodes=2, tasks=[task], fine_tune_steps=5)
+    for name, tensor in model.policy.state_dict().items():
+        th.testing.assert_close(tensor, before[name], rtol=0, atol=0, msg=f"{name} is put back")
+    assert model._n_updates == n_updates
+    model.adapt(env, n_episodes=2, task=task, gradient_steps=5)
+    assert model._n_updates == n_updates + 5
+    assert any(not th.equal(tensor, before[name]) for name, tensor in model.policy.state_dict().items())
+    with pytest.raises(ValueError, match="gradient_steps"):
+        model.adapt(env, n_episodes=1, gradient_steps=-1)
+
+
+def test_acting_latent_follows_the_policy_device(tiny_kwargs, tmp_path: Path) -> None:
+    model = DTSInfer(POINT, **tiny_kwargs())
+    model.save(tmp_path / "model.zip")
+    for candidate in (model, DTSInfer.load(tmp_path / "model.zip")):
+        policy = candidate.policy.to("meta")
+        assert policy.task_latent.device.type == "meta"
+        policy.set_task_latent(th.ones(1, 3))
+        assert policy.task_latent.device.type == "meta"
+        actions = policy._predict(th.zeros(4, 2, device="meta"), deterministic=True)
+        assert actions.shape == (4, 2) and actions.device.type == "meta"
+
+
+def test_two_envs_never_visit_the_same_task_at_once(tiny_kwargs) -> None:
+    env = make_vec_env(POINT, n_envs=2, seed=0)
+    model = DTSInfer("MlpPolicy", env, **tiny_kwargs(episodes_per_task=1))
+    visits: list[tuple[tuple, tuple]] = []
+
+    def record(locals_: dict, _globals: dict) -> bool:
+        if locals_["dones"].all():
+            visits.append(tuple(tuple(info["task"]["goal"]) for info in locals_["infos"]))
+        return True
+
+    model.learn(200 * 6, callback=record)
+    assert len(visits) == 3 and all(first != second for first, second in visits)
