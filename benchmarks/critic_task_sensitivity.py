@@ -36,7 +36,7 @@ def main() -> None:
     n_tasks, n_per_task = len(task_ids), 64
     with th.no_grad():
         context = buffer.sample_context(task_ids, model.context_batch_size)
-        means, variances = model.policy.task_encoder.posterior(model.context_rows_from_batch(context))
+        means, variances = model.policy.task_encoder.posterior(context.context_rows())
         goals = th.tensor([model.train_tasks[i]["goal"] for i in task_ids], dtype=th.float32)
         batch = buffer.sample_task_batch(task_ids, n_per_task)
         obs, actions = batch.observations.flatten(0, 1), batch.actions.flatten(0, 1)

@@ -51,7 +51,7 @@ def buffer_posteriors(model: DTSInfer) -> tuple[np.ndarray, th.Tensor, th.Tensor
     task_ids = model.replay_buffer.tasks_with_data()
     with th.no_grad():
         context = model.replay_buffer.sample_context(task_ids, model.context_batch_size)
-        means, variances = model.policy.task_encoder.posterior(model.context_rows_from_batch(context))
+        means, variances = model.policy.task_encoder.posterior(context.context_rows())
     return task_ids, means, variances.sqrt()
 
 

@@ -512,8 +512,7 @@ class MetaRLAlgorithm:
             if self.context_update == "step":
                 sizes = th.randint(0, n_rows + 1, (len(task_ids), 1), device=device)
                 weights = (th.arange(n_rows, device=device) < sizes).float()
-        rows = context_rows(context.observations, context.actions, context.rewards, context.next_observations)
-        return self.policy.task_encoder.posterior(rows, weights)
+        return self.policy.task_encoder.posterior(context.context_rows(), weights)
 
     def infer_batch_task_latent(self, task_ids: np.ndarray) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """``z_c ~ q(z_c | c)`` per task (:meth:`sample_batch_posterior`), its KL to the prior and the mean std.

@@ -20,6 +20,7 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_dtsinfer.common.env_utils import check_flat_box
+from sb3_dtsinfer.common.task_encoder import context_rows
 from sb3_dtsinfer.envs.base import Task
 
 TaskKey = tuple[tuple[str, tuple[float, ...]], ...]
@@ -72,6 +73,10 @@ class TaskBatch(NamedTuple):
     next_observations: th.Tensor
     dones: th.Tensor
     rewards: th.Tensor
+
+    def context_rows(self) -> th.Tensor:
+        """The transitions as context rows ``[s, a, r, s']``: ``(n_tasks, n_per_task, context_dim)``."""
+        return context_rows(self.observations, self.actions, self.rewards, self.next_observations)
 
 
 class TaskStore:

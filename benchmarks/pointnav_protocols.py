@@ -1,0 +1,61 @@
+"""Meta-test protocols on saved PointNav models: inference only, PEARL's exploration protocol, and fine-tuning.
+
+Usage: ``python benchmarks/pointnav_protocols.py MODEL.zip [MODEL.zip ...] [--fine-tune-steps 100]
+[--out benchmarks/results/fidelity/protocols.json]``
+
+For each model, on the 20 held-out goals (3 episodes from the prior, posterior sampling, deterministic actions):
+
+- ``inference``: the posterior re-inferred after every episode (the package's default protocol);
+- ``explore2``: PEARL's protocol, two episodes on one prior sample, then the posterior of both (episode 3 is the
+  adapted return);
+- ``fine_tune``: the posterior after the first episode *and* ``--fine-tune-steps`` gradient steps of the training
+  loss on that episode's transitions, from the meta-parameters (``evaluate_adaptation(..., fine_tune_steps=K)``;
+  the networks are put back after each goal).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import torch as th
+
+from sb3_dtsinfer import DTSInfer, evaluate_adaptation
+
+POINT = "MultiTaskPointNav-v0"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("models", nargs="+", type=Path)
+    parser.add_argument("--fine-tune-steps", type=int, default=100)
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/fidelity/protocols.json"))
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    results = json.loads(args.out.read_text()) if args.out.exists() else {}
+    protocols = {
+        "inference": {},
+        "explore2": {"exploration_episodes": 2},
+        "fine_tune": {"exploration_episodes": 1, "fine_tune_steps": args.fine_tune_steps},
+    }
+    for path in args.models:
+        th.manual_seed(0)
+        model = DTSInfer.load(path, device="cpu")
+        env = gym.make(POINT)
+        tasks = env.unwrapped.test_tasks
+        record = {}
+        for name, kwargs in protocols.items():
+            start = time.perf_counter()
+            result = evaluate_adaptation(model, env, n_episodes=3, tasks=tasks, **kwargs)
+            record[name] = {"returns_by_episode": result.mean.round(2).tolist(), "seconds": time.perf_counter() - start}
+        record["fine_tune_steps"] = args.fine_tune_steps
+        results[path.stem] = record
+        print(path.stem, {name: value["returns_by_episode"] for name, value in record.items() if name in protocols})
+        args.out.write_text(json.dumps(results, indent=1))
+
+
+if __name__ == "__main__":
+    main()
