@@ -36,7 +36,8 @@ def main() -> None:
     n_tasks, n_per_task = len(task_ids), 64
     with th.no_grad():
         context = buffer.sample_context(task_ids, model.context_batch_size)
-        means, variances = model.policy.task_encoder.posterior(context.context_rows())
+        posterior = model.policy.task_encoder.posterior(context.context_rows())
+        means, variances = posterior.mean, posterior.variance
         goals = th.tensor([model.train_tasks[i]["goal"] for i in task_ids], dtype=th.float32)
         batch = buffer.sample_task_batch(task_ids, n_per_task)
         obs, actions = batch.observations.flatten(0, 1), batch.actions.flatten(0, 1)

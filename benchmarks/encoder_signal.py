@@ -51,7 +51,8 @@ def buffer_posteriors(model: DTSInfer) -> tuple[np.ndarray, th.Tensor, th.Tensor
     task_ids = model.replay_buffer.tasks_with_data()
     with th.no_grad():
         context = model.replay_buffer.sample_context(task_ids, model.context_batch_size)
-        means, variances = model.policy.task_encoder.posterior(context.context_rows())
+        posterior = model.policy.task_encoder.posterior(context.context_rows())
+        means, variances = posterior.mean, posterior.variance
     return task_ids, means, variances.sqrt()
 
 
@@ -95,7 +96,7 @@ def random_action_posteriors(model: DTSInfer, tasks: list[dict], seed: int = 0) 
         rows.extend(episode[i] for i in rng.choice(EPISODE_LENGTH, model.context_batch_size, replace=False))
     context = th.as_tensor(np.array(rows), dtype=th.float32, device=model.device)
     with th.no_grad():
-        return model.policy.task_encoder.posterior(context.reshape(len(tasks), model.context_batch_size, -1))[0]
+        return model.policy.task_encoder.posterior(context.reshape(len(tasks), model.context_batch_size, -1)).mean
 
 
 def measure(model: DTSInfer) -> dict[str, float]:

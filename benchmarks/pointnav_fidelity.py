@@ -8,6 +8,7 @@ Variants (DTSInfer on ``MultiTaskPointNav-v0``, nets 128-128, one torch thread, 
 - ``paper``: ``inner_loop="paper"`` (Algorithm 1's per-task inner loop);
 - ``no_prior``: ``use_meta_prior=False`` (Table II "w/o prior");
 - ``uniform``: ``context_sampling="uniform"`` (training contexts as before the fidelity issue);
+- ``rank_one``: Encoder1 with rank-one factors (``policy_kwargs={"task_factor": "rank_one"}``);
 - ``oracle``: the goal in the observation (``oracle=True``) and task inference, state inference and the meta prior
   off: TD3 (with DTSInfer's ``action_l2``) that sees the task, the upper bound.
 
@@ -40,6 +41,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "paper": {"inner_loop": "paper"},
     "no_prior": {"use_meta_prior": False},
     "uniform": {"context_sampling": "uniform"},
+    "rank_one": {"policy_kwargs": {"task_factor": "rank_one"}},
     "oracle": {"use_task_inference": False, "use_state_inference": False, "use_meta_prior": False},
 }
 
@@ -48,7 +50,9 @@ def posterior_std(model: DTSInfer, tasks: list[dict]) -> dict[str, float]:
     """Mean posterior std of training contexts and of the acting posteriors after 1 and 2 episodes of context."""
     with th.no_grad():
         training = [
-            model.sample_batch_posterior(model.replay_buffer.sample_tasks(model.task_batch_size))[1].sqrt().mean(1)
+            model.sample_batch_posterior(model.replay_buffer.sample_tasks(model.task_batch_size))
+            .variance.sqrt()
+            .mean(1)
             for _ in range(50)
         ]
     stds = {"training": float(th.cat(training).mean())}
@@ -73,12 +77,10 @@ def main() -> None:
     th.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
     oracle = args.variant == "oracle"
+    variant = dict(VARIANTS[args.variant])
+    policy_kwargs = {"net_arch": [128, 128], **variant.pop("policy_kwargs", {})}
     model = DTSInfer(
-        "MlpPolicy",
-        gym.make(POINT, oracle=oracle),
-        seed=args.seed,
-        policy_kwargs={"net_arch": [128, 128]},
-        **VARIANTS[args.variant],
+        "MlpPolicy", gym.make(POINT, oracle=oracle), seed=args.seed, policy_kwargs=policy_kwargs, **variant
     )
     start = time.perf_counter()
     model.learn(args.steps)

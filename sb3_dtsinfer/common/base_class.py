@@ -33,7 +33,7 @@ from sb3_dtsinfer.common.buffers import MultiTaskReplayBuffer, TaskBatch
 from sb3_dtsinfer.common.env_utils import as_vec_env, check_flat_box, episode_length_of, train_tasks_of
 from sb3_dtsinfer.common.posterior import CONTEXT_UPDATES, TaskPosterior
 from sb3_dtsinfer.common.schedule import MetaTaskCallback, TaskSchedule
-from sb3_dtsinfer.common.task_encoder import context_rows, kl_to_standard_normal
+from sb3_dtsinfer.common.task_encoder import LatentGaussian, context_rows
 from sb3_dtsinfer.envs.base import Task, canonical_task
 
 #: What ``learn()`` runs without an argument: the paper's budget.
@@ -487,7 +487,7 @@ class MetaRLAlgorithm:
         drawn = 1 + (rng.random(len(stored)) * np.maximum(episodes, 1)).astype(np.int64)
         return np.where(episodes >= 1, drawn * self.episode_length, stored)
 
-    def sample_batch_posterior(self, task_ids: np.ndarray) -> tuple[th.Tensor, th.Tensor]:
+    def sample_batch_posterior(self, task_ids: np.ndarray) -> LatentGaussian:
         """Eq. (1): ``q(z_c | c)`` of each task from a context of its buffer ``B_C``, with the encoder's gradient.
 
         ``context_sampling="visit"``: the context is the visit's first ``k`` transitions, ``k`` from
@@ -497,7 +497,7 @@ class MetaRLAlgorithm:
         ``context_batch_size`` transitions with replacement, each counted once (with ``context_update="step"`` a
         random number of them, 0 to all).
 
-        :return: posterior means and variances, each ``(n_tasks, z_c_dim)``
+        :return: the posterior of each task, mean ``(n_tasks, z_c_dim)``
         """
         n_rows, device = self.context_batch_size, self.device
         if self.context_sampling == "visit":
@@ -524,9 +524,8 @@ class MetaRLAlgorithm:
             n_tasks = len(task_ids)
             empty = th.zeros(n_tasks, 0, device=self.device)
             return empty, th.zeros(n_tasks, device=self.device), th.zeros((), device=self.device)
-        mean, variance = self.sample_batch_posterior(task_ids)
-        z_c = mean + variance.sqrt() * th.randn_like(mean)
-        return z_c, kl_to_standard_normal(mean, variance), variance.sqrt().mean()
+        posterior = self.sample_batch_posterior(task_ids)
+        return posterior.rsample(), posterior.kl_to_standard_normal(), posterior.variance.sqrt().mean()
 
     def _critic_side_modules(self) -> list[th.nn.Module]:
         """The modules stepped together with the critics on the critic loss (plus their own losses): the critics and

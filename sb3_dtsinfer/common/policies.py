@@ -43,6 +43,7 @@ class TaskLatentPolicyMixin:
         context_dim: int,
         net_arch: list[int],
         reward_decoder_arch: list[int] | None = None,
+        factor: str = "diagonal",
     ) -> None:
         """Build Encoder1 with its optimizer when :attr:`z_c_dim` > 0, and set the acting ``z_c`` to the prior mean.
 
@@ -50,11 +51,13 @@ class TaskLatentPolicyMixin:
         :param context_dim: size of one context transition
         :param net_arch: hidden layers of Encoder1
         :param reward_decoder_arch: hidden layers of an auxiliary reward decoder (``None``: none)
+        :param factor: the kind of per-transition factor (``"diagonal"`` or ``"rank_one"``, see
+            :class:`~sb3_dtsinfer.common.task_encoder.TaskEncoder`)
         """
         self.task_encoder = None
         if self.z_c_dim > 0:
             self.task_encoder = TaskEncoder(
-                context_dim, self.z_c_dim, net_arch, reward_decoder_arch=reward_decoder_arch
+                context_dim, self.z_c_dim, net_arch, reward_decoder_arch=reward_decoder_arch, factor=factor
             ).to(self.device)
             self.task_encoder.optimizer = self.optimizer_class(
                 self.task_encoder.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs

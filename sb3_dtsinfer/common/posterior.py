@@ -4,11 +4,12 @@
 evaluated or adapts. Per environment it keeps
 
 - the running product of the unit prior and the factors of every context transition observed so far, as its natural
-  parameters (summed precisions and precision-weighted means): adding a transition costs one encoder pass, forgetting
-  the context is zeroing;
-- the posterior frozen at the start of the running episode and the episode's sampling noise ``eps ~ N(0, I)``.
+  parameters (summed precision matrices and ``eta``): adding a transition costs one encoder pass, forgetting the
+  context is zeroing;
+- the posterior (mean and Cholesky factor ``L`` of the covariance) frozen at the start of the running episode and the
+  episode's sampling noise ``eps ~ N(0, I)``.
 
-The acting latent is ``z_c = mean + std * eps``: of the frozen posterior with ``context_update="episode"`` (PEARL,
+The acting latent is ``z_c = mean + L eps``: of the frozen posterior with ``context_update="episode"`` (PEARL,
 re-inferred between episodes) or of the running one with ``"step"`` (the paper's ``z_ct``).
 """
 
@@ -20,7 +21,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch as th
 
-from sb3_dtsinfer.common.task_encoder import gaussian_from_natural
+from sb3_dtsinfer.common.task_encoder import LatentGaussian, gaussian_from_natural
 
 CONTEXT_UPDATES = ("episode", "step")
 EnvIndices = Sequence[int] | np.ndarray | th.Tensor | None
@@ -42,11 +43,11 @@ class TaskPosterior:
         if context_update not in CONTEXT_UPDATES:
             raise ValueError(f"context_update must be one of {CONTEXT_UPDATES}, got {context_update!r}")
         self.context_update = context_update
-        self.precision_sum = th.zeros(n_envs, latent_dim, device=device)
-        self.weighted_mean_sum = th.zeros(n_envs, latent_dim, device=device)
+        self.precision_sum = th.zeros(n_envs, latent_dim, latent_dim, device=device)
+        self.eta_sum = th.zeros(n_envs, latent_dim, device=device)
         self.n_transitions = th.zeros(n_envs, dtype=th.long, device=device)
         self.episode_mean = th.zeros(n_envs, latent_dim, device=device)
-        self.episode_variance = th.ones(n_envs, latent_dim, device=device)
+        self.episode_scale = th.eye(latent_dim, device=device).repeat(n_envs, 1, 1)
         self.noise = th.zeros(n_envs, latent_dim, device=device)
 
     @property
@@ -55,7 +56,7 @@ class TaskPosterior:
 
     @property
     def latent_dim(self) -> int:
-        return self.precision_sum.shape[1]
+        return self.eta_sum.shape[1]
 
     @property
     def device(self) -> th.device:
@@ -69,26 +70,31 @@ class TaskPosterior:
     def reset(self, env_indices: EnvIndices = None) -> None:
         """Forget the context of the given environments (all by default): back to the prior, no sampling noise."""
         index = self._index(env_indices)
-        for tensor in (self.precision_sum, self.weighted_mean_sum, self.n_transitions, self.episode_mean, self.noise):
+        for tensor in (self.precision_sum, self.eta_sum, self.n_transitions, self.episode_mean, self.noise):
             tensor[index] = 0
-        self.episode_variance[index] = 1.0
+        self.episode_scale[index] = th.eye(self.latent_dim, device=self.device)
 
-    def observe(self, means: th.Tensor, variances: th.Tensor, env_indices: EnvIndices = None) -> None:
-        """Multiply one factor ``N(means[i], variances[i])`` into each selected environment's posterior.
+    def observe(self, precisions: th.Tensor, etas: th.Tensor, env_indices: EnvIndices = None) -> None:
+        """Multiply one factor (natural parameters, as :class:`~sb3_dtsinfer.common.task_encoder.TaskEncoder` gives
+        them) into each selected environment's posterior.
 
-        :param means: ``(n, latent_dim)`` factor means, one row per selected environment
-        :param variances: ``(n, latent_dim)`` factor variances
+        :param precisions: ``(n, latent_dim, latent_dim)`` factor precisions, one per selected environment
+        :param etas: ``(n, latent_dim)`` their ``precision @ mean``
         :param env_indices: the ``n`` environments (all, in order, by default)
         """
         index = self._index(env_indices)
-        precisions = 1.0 / variances
         self.precision_sum[index] += precisions
-        self.weighted_mean_sum[index] += means * precisions
+        self.eta_sum[index] += etas
         self.n_transitions[index] += 1
 
+    def gaussian(self) -> LatentGaussian:
+        """The running posterior of every environment."""
+        return gaussian_from_natural(self.precision_sum, self.eta_sum)
+
     def distribution(self) -> tuple[th.Tensor, th.Tensor]:
-        """Running posterior mean and variance of every environment, each ``(n_envs, latent_dim)``."""
-        return gaussian_from_natural(self.precision_sum, self.weighted_mean_sum)
+        """Running posterior mean and marginal variances of every environment, each ``(n_envs, latent_dim)``."""
+        gaussian = self.gaussian()
+        return gaussian.mean, gaussian.variance
 
     def start_episode(
         self, env_indices: EnvIndices = None, sample: bool = True, from_prior: np.ndarray | None = None
@@ -100,29 +106,31 @@ class TaskPosterior:
         :param from_prior: per selected environment, act on the prior instead of the posterior (default: none)
         """
         index = self._index(env_indices)
-        mean, variance = self.distribution()
-        mean, variance = mean[index], variance[index]
+        gaussian = self.gaussian()
+        mean, scale = gaussian.mean[index], gaussian.scale_tril()[index]
         if from_prior is not None:
             prior = th.as_tensor(np.asarray(from_prior), dtype=th.bool, device=self.device).unsqueeze(-1)
-            mean, variance = mean.masked_fill(prior, 0.0), variance.masked_fill(prior, 1.0)
+            eye = th.eye(self.latent_dim, device=self.device)
+            mean, scale = mean.masked_fill(prior, 0.0), th.where(prior.unsqueeze(-1), eye, scale)
         self.episode_mean[index] = mean
-        self.episode_variance[index] = variance
+        self.episode_scale[index] = scale
         self.noise[index] = th.randn_like(mean) if sample else th.zeros_like(mean)
 
     def latent(self) -> th.Tensor:
         """The ``z_c`` every environment acts on now: ``(n_envs, latent_dim)``."""
         if self.context_update == "step":
-            mean, variance = self.distribution()
+            gaussian = self.gaussian()
+            mean, scale = gaussian.mean, gaussian.scale_tril()
         else:
-            mean, variance = self.episode_mean, self.episode_variance
-        return mean + variance.sqrt() * self.noise
+            mean, scale = self.episode_mean, self.episode_scale
+        return mean + (scale @ self.noise.unsqueeze(-1)).squeeze(-1)
 
     def combined(self) -> TaskPosterior:
         """One posterior over the contexts of all environments (their factors multiplied together), acting on its
         mean."""
         merged = TaskPosterior(1, self.latent_dim, self.context_update, self.device)
         merged.precision_sum[0] = self.precision_sum.sum(dim=0)
-        merged.weighted_mean_sum[0] = self.weighted_mean_sum.sum(dim=0)
+        merged.eta_sum[0] = self.eta_sum.sum(dim=0)
         merged.n_transitions[0] = self.n_transitions.sum()
         merged.start_episode(sample=False)
         return merged

@@ -1,15 +1,26 @@
 """Task inference network (Encoder1): per-transition Gaussian factors and their product (paper eqs. 1-2, PEARL).
 
-Each context transition ``(s, a, r, s')`` is mapped to a Gaussian factor ``N(mu_i, var_i)``. The posterior
-``q(z_c | c)`` is the normalised product of the unit Gaussian prior ``p(z) = N(0, I)`` and all factors:
+Each context transition ``(s, a, r, s')`` is mapped to a Gaussian factor over ``z_c``, given by its natural
+parameters (a precision matrix ``P_i`` and ``eta_i = P_i mu_i``). The posterior ``q(z_c | c)`` is the normalised
+product of the unit Gaussian prior ``p(z) = N(0, I)`` and all factors:
 
-``precision = 1 + sum_i 1 / var_i``, ``mean = (sum_i mu_i / var_i) / precision``.
+``precision = I + sum_i P_i``, ``mean = precision^-1 sum_i eta_i``.
+
+Two kinds of factor (``factor``):
+
+- ``"diagonal"`` (PEARL's, the paper's): ``N(mu_i, diag(var_i))``, ``P_i = diag(1 / var_i)``;
+- ``"rank_one"``: a linear-Gaussian observation ``b_i ~ N(u_i . z, 1)`` of the latent, ``P_i = u_i u_i^T``,
+  ``eta_i = u_i b_i``. A transition's scalar reward constrains the task along one direction (on PointNav
+  ``r + |s'|^2 = 2 s' . g - |g|^2`` is linear in the goal and ``|g|^2``), which no diagonal factor can express
+  (``benchmarks/factor_capacity.py``).
 
 With an empty context it is exactly the prior, so "reset to the prior" means "forget the context". The loss of
 eq. (2) is ``kl_weight * KL(q(z_c | c) || p(z)) + critic loss``.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import torch as th
 from stable_baselines3.common.torch_layers import create_mlp
@@ -18,10 +29,37 @@ from torch.nn import functional as F
 
 #: Smallest variance of a factor (PEARL clamps at the same value).
 MIN_FACTOR_VARIANCE = 1e-7
+FACTORS = ("diagonal", "rank_one")
+
+
+class LatentGaussian(NamedTuple):
+    """A Gaussian over ``z_c``: ``mean`` ``(..., d)`` and ``covariance`` ``(..., d, d)``."""
+
+    mean: th.Tensor
+    covariance: th.Tensor
+
+    @property
+    def variance(self) -> th.Tensor:
+        """The marginal variances, ``(..., d)``."""
+        return self.covariance.diagonal(dim1=-2, dim2=-1)
+
+    def scale_tril(self) -> th.Tensor:
+        """The Cholesky factor ``L`` of the covariance (``z = mean + L eps`` for ``eps ~ N(0, I)``)."""
+        return th.linalg.cholesky(self.covariance)
+
+    def rsample(self) -> th.Tensor:
+        """A reparameterised sample, with the gradient into the mean and the covariance."""
+        noise = th.randn_like(self.mean).unsqueeze(-1)
+        return self.mean + (self.scale_tril() @ noise).squeeze(-1)
+
+    def kl_to_standard_normal(self) -> th.Tensor:
+        """``KL(self || N(0, I))``, ``(...)``."""
+        trace = self.variance.sum(dim=-1)
+        return 0.5 * (trace + self.mean.square().sum(dim=-1) - self.mean.shape[-1] - th.logdet(self.covariance))
 
 
 class TaskEncoder(nn.Module):
-    """MLP mapping each context transition to the mean and variance of a Gaussian factor over ``z_c``.
+    """MLP mapping each context transition to a Gaussian factor over ``z_c`` (its natural parameters).
 
     :param context_dim: size of one context transition (``2 * obs_dim + action_dim + 1`` for ``(s, a, r, s')``)
     :param latent_dim: size of the task latent ``z_c``
@@ -29,6 +67,7 @@ class TaskEncoder(nn.Module):
     :param activation_fn: activation between hidden layers
     :param reward_decoder_arch: hidden layers of an optional reward decoder ``r ~ f(s, a, s', z_c)`` (``None``: none),
         an auxiliary that trains the encoder to carry what makes tasks differ (see :meth:`reward_loss`)
+    :param factor: ``"diagonal"`` (PEARL's) or ``"rank_one"`` (see the module docstring)
     """
 
     def __init__(
@@ -38,13 +77,18 @@ class TaskEncoder(nn.Module):
         net_arch: list[int],
         activation_fn: type[nn.Module] = nn.ReLU,
         reward_decoder_arch: list[int] | None = None,
+        factor: str = "diagonal",
     ) -> None:
         super().__init__()
         if latent_dim <= 0:
             raise ValueError(f"The task latent size must be positive, got {latent_dim}")
+        if factor not in FACTORS:
+            raise ValueError(f"factor must be one of {FACTORS}, got {factor!r}")
         self.context_dim = context_dim
         self.latent_dim = latent_dim
-        self.net = nn.Sequential(*create_mlp(context_dim, 2 * latent_dim, net_arch, activation_fn))
+        self.factor = factor
+        n_outputs = 2 * latent_dim if factor == "diagonal" else latent_dim + 1
+        self.net = nn.Sequential(*create_mlp(context_dim, n_outputs, net_arch, activation_fn))
         self.reward_decoder = (
             None
             if reward_decoder_arch is None
@@ -52,23 +96,31 @@ class TaskEncoder(nn.Module):
         )
 
     def forward(self, context: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """Factors of each transition.
+        """Natural parameters of each transition's factor.
 
         :param context: ``(..., context_dim)`` transitions
-        :return: means and variances, each ``(..., latent_dim)``
+        :return: precisions ``(..., latent_dim, latent_dim)`` and ``eta = precision @ mean``, ``(..., latent_dim)``
         """
-        mean, raw_variance = self.net(context).split(self.latent_dim, dim=-1)
-        return mean, F.softplus(raw_variance).clamp_min(MIN_FACTOR_VARIANCE)
+        out = self.net(context)
+        if self.factor == "diagonal":
+            mean, raw_variance = out.split(self.latent_dim, dim=-1)
+            precision = 1.0 / F.softplus(raw_variance).clamp_min(MIN_FACTOR_VARIANCE)
+            return th.diag_embed(precision), mean * precision
+        direction, target = out[..., : self.latent_dim], out[..., self.latent_dim :]
+        return direction.unsqueeze(-1) * direction.unsqueeze(-2), direction * target
 
-    def posterior(self, context: th.Tensor, weights: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor]:
+    def posterior(self, context: th.Tensor, weights: th.Tensor | None = None) -> LatentGaussian:
         """``q(z_c | c)`` of each context set.
 
         :param context: ``(n_tasks, n_transitions, context_dim)``
         :param weights: optional ``(n_tasks, n_transitions)`` factor weights (0 drops a transition from its set; ``w``
             counts it ``w`` times, so that a subset of a larger context stands for the whole of it)
-        :return: posterior means and variances, each ``(n_tasks, latent_dim)``
+        :return: the posterior of each set, mean ``(n_tasks, latent_dim)``
         """
-        return product_of_gaussians(*self(context), weights=weights)
+        precision, eta = self(context)
+        if weights is not None:
+            precision, eta = precision * weights[..., None, None], eta * weights.unsqueeze(-1)
+        return gaussian_from_natural(precision.sum(dim=-3), eta.sum(dim=-2))
 
     def reward_loss(self, transitions: th.Tensor, rewards: th.Tensor, z_c: th.Tensor) -> th.Tensor:
         """Mean squared error of the reward decoder's ``r ~ f(s, a, s', z_c)`` on transitions of the latents' tasks.
@@ -85,32 +137,16 @@ class TaskEncoder(nn.Module):
         return F.mse_loss(self.reward_decoder(th.cat([transitions, z_c], dim=-1)), rewards)
 
 
-def product_of_gaussians(
-    means: th.Tensor, variances: th.Tensor, weights: th.Tensor | None = None
-) -> tuple[th.Tensor, th.Tensor]:
-    """Normalised product of ``N(0, I)`` and the factors ``N(means[..., i, :], variances[..., i, :])``.
-
-    :param means: ``(..., n_factors, latent_dim)``
-    :param variances: ``(..., n_factors, latent_dim)``, positive
-    :param weights: optional ``(..., n_factors)`` weights of the factors (0 drops a factor; the precision of a
-        factor with weight ``w`` counts ``w`` times)
-    :return: mean and variance of the product, each ``(..., latent_dim)``
-    """
-    precisions = 1.0 / variances
-    if weights is not None:
-        precisions = precisions * weights.unsqueeze(-1)
-    return gaussian_from_natural(precisions.sum(dim=-2), (means * precisions).sum(dim=-2))
-
-
 def context_rows(obs: th.Tensor, actions: th.Tensor, rewards: th.Tensor, next_obs: th.Tensor) -> th.Tensor:
     """Context transitions ``[s, a, r, s']`` along the last dimension (``rewards`` without its feature dimension)."""
     return th.cat([obs, actions, rewards.unsqueeze(-1), next_obs], dim=-1)
 
 
-def gaussian_from_natural(precision_sum: th.Tensor, weighted_mean_sum: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-    """Mean and variance of the prior times the factors, from their summed precisions and precision-weighted means."""
-    precision = 1.0 + precision_sum
-    return weighted_mean_sum / precision, 1.0 / precision
+def gaussian_from_natural(precision_sum: th.Tensor, eta_sum: th.Tensor) -> LatentGaussian:
+    """The unit prior times factors with summed precisions ``(..., d, d)`` and summed ``eta`` ``(..., d)``."""
+    precision = precision_sum + th.eye(precision_sum.shape[-1], device=precision_sum.device)
+    covariance = th.cholesky_inverse(th.linalg.cholesky(precision))
+    return LatentGaussian((covariance @ eta_sum.unsqueeze(-1)).squeeze(-1), covariance)
 
 
 def kl_to_standard_normal(mean: th.Tensor, variance: th.Tensor) -> th.Tensor:

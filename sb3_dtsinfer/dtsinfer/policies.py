@@ -79,6 +79,9 @@ class DTSInferPolicy(TaskLatentPolicyMixin, TD3Policy):
     :param use_state_inference: build Encoder2 + Decoder and feed ``z_s`` to the decision networks
     :param task_latent_dim: size of ``z_c``
     :param state_latent_dim: size of ``z_s``
+    :param task_factor: Encoder1's per-transition factor: ``"diagonal"`` (PEARL's and the paper's) or ``"rank_one"``
+        (a linear-Gaussian observation of ``z_c`` per transition, see
+        :class:`~sb3_dtsinfer.common.task_encoder.TaskEncoder`)
     :param task_encoder_arch: hidden layers of Encoder1
     :param reward_decoder_arch: hidden layers of Encoder1's auxiliary reward decoder (``None``: no decoder)
     :param state_vae_arch: hidden layers of Encoder2 (the decoder mirrors them)
@@ -102,6 +105,7 @@ class DTSInferPolicy(TaskLatentPolicyMixin, TD3Policy):
         task_latent_dim: int = 5,
         state_latent_dim: int = 8,
         task_encoder_arch: list[int] | None = None,
+        task_factor: str = "diagonal",
         reward_decoder_arch: list[int] | None = None,
         state_vae_arch: list[int] | None = None,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
@@ -119,6 +123,7 @@ class DTSInferPolicy(TaskLatentPolicyMixin, TD3Policy):
         self.task_latent_dim = int(task_latent_dim)
         self.state_latent_dim = int(state_latent_dim)
         self.task_encoder_arch = [128, 128] if task_encoder_arch is None else list(task_encoder_arch)
+        self.task_factor = task_factor
         self.reward_decoder_arch = None if reward_decoder_arch is None else list(reward_decoder_arch)
         self.state_vae_arch = [32, 32] if state_vae_arch is None else list(state_vae_arch)
         self.obs_dim = int(observation_space.shape[0])
@@ -178,7 +183,9 @@ class DTSInferPolicy(TaskLatentPolicyMixin, TD3Policy):
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
         context_dim = context_dim_of(self.observation_space, self.action_space)
-        self.build_task_encoder(lr_schedule, context_dim, self.task_encoder_arch, self.reward_decoder_arch)
+        self.build_task_encoder(
+            lr_schedule, context_dim, self.task_encoder_arch, self.reward_decoder_arch, factor=self.task_factor
+        )
         self.state_vae: StateVAE | None = None
         if self.use_state_inference:
             self.state_vae = StateVAE(self.obs_dim, self.state_latent_dim, self.state_vae_arch).to(self.device)
@@ -196,6 +203,7 @@ class DTSInferPolicy(TaskLatentPolicyMixin, TD3Policy):
             task_latent_dim=self.task_latent_dim,
             state_latent_dim=self.state_latent_dim,
             task_encoder_arch=self.task_encoder_arch,
+            task_factor=self.task_factor,
             reward_decoder_arch=self.reward_decoder_arch,
             state_vae_arch=self.state_vae_arch,
             layer_norm=self.layer_norm,

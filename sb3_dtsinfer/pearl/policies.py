@@ -27,6 +27,9 @@ class PEARLPolicy(TaskLatentPolicyMixin, SACPolicy):
     :param net_arch: actor/critic hidden layers (default ``[300, 300, 300]``, PEARL's)
     :param activation_fn: activation of actor and critics
     :param task_latent_dim: size of ``z_c`` (PEARL: 5)
+    :param task_factor: Encoder1's per-transition factor: ``"diagonal"`` (PEARL's and the paper's) or ``"rank_one"``
+        (a linear-Gaussian observation of ``z_c`` per transition, see
+        :class:`~sb3_dtsinfer.common.task_encoder.TaskEncoder`)
     :param task_encoder_arch: hidden layers of the context encoder (PEARL: ``[200, 200, 200]``)
     :param log_std_init: initial log std of the actor (SAC's)
     :param use_sde: must be ``False`` (SAC passes it; state-dependent exploration is not supported)
@@ -44,6 +47,7 @@ class PEARLPolicy(TaskLatentPolicyMixin, SACPolicy):
         activation_fn: type[nn.Module] = nn.ReLU,
         task_latent_dim: int = 5,
         task_encoder_arch: list[int] | None = None,
+        task_factor: str = "diagonal",
         log_std_init: float = -3,
         use_sde: bool = False,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
@@ -57,6 +61,7 @@ class PEARLPolicy(TaskLatentPolicyMixin, SACPolicy):
             raise ValueError(f"task_latent_dim must be a positive integer, got {task_latent_dim}")
         self.task_latent_dim = self.z_c_dim = int(task_latent_dim)
         self.task_encoder_arch = [200, 200, 200] if task_encoder_arch is None else list(task_encoder_arch)
+        self.task_factor = task_factor
         #: the actor's and critics' input: [s, z_c]
         self.decision_space = spaces.Box(
             -np.inf, np.inf, shape=(observation_space.shape[0] + self.z_c_dim,), dtype=np.float32
@@ -80,7 +85,7 @@ class PEARLPolicy(TaskLatentPolicyMixin, SACPolicy):
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
         context_dim = context_dim_of(self.observation_space, self.action_space)
-        self.build_task_encoder(lr_schedule, context_dim, self.task_encoder_arch)
+        self.build_task_encoder(lr_schedule, context_dim, self.task_encoder_arch, factor=self.task_factor)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -94,7 +99,11 @@ class PEARLPolicy(TaskLatentPolicyMixin, SACPolicy):
             "sde_net_arch",
         ):
             data.pop(key, None)
-        data.update(task_latent_dim=self.task_latent_dim, task_encoder_arch=self.task_encoder_arch)
+        data.update(
+            task_latent_dim=self.task_latent_dim,
+            task_encoder_arch=self.task_encoder_arch,
+            task_factor=self.task_factor,
+        )
         return data
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:

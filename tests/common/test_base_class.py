@@ -45,12 +45,14 @@ def test_training_posterior_is_the_posterior_of_the_visit_prefix(tiny_kwargs, co
     task = np.flatnonzero(model.replay_buffer.context.sizes == 400)[:1]
     model.acting_context_sizes = lambda task_ids: np.full(len(task_ids), 200)  # type: ignore[method-assign]
     with th.no_grad():
-        mean, variance = model.sample_batch_posterior(task)
+        posterior = model.sample_batch_posterior(task)
+        mean, variance = posterior.mean, posterior.variance
         store = model.replay_buffer.context
         obs, actions, next_obs, _, rewards = (th.as_tensor(field) for field in store.gather(task, np.arange(200)[None]))
-        exact_mean, exact_variance = model.policy.task_encoder.posterior(context_rows(obs, actions, rewards, next_obs))
+        exact = model.policy.task_encoder.posterior(context_rows(obs, actions, rewards, next_obs))
+        exact_variance = exact.variance
     if context_batch_size >= 200:
-        th.testing.assert_close(mean, exact_mean)
+        th.testing.assert_close(mean, exact.mean)
         th.testing.assert_close(variance, exact_variance)
     else:  # same order of precision as the 200 transitions, not as 16 of them
         ratio = (1 / variance - 1) / (1 / exact_variance - 1)
@@ -62,9 +64,8 @@ def test_uniform_contexts_keep_pearl_s_sampling(tiny_kwargs) -> None:
     model.learn(400)
     task = np.flatnonzero(model.replay_buffer.context.sizes)[:1]
     with th.no_grad():
-        variance = model.sample_batch_posterior(task)[1]
-        factors = model.policy.task_encoder(th.zeros(1, 7))[1]
-    assert variance.shape == (1, 3) and (variance > 0).all() and factors.shape == (1, 3)
+        variance = model.sample_batch_posterior(task).variance
+    assert variance.shape == (1, 3) and (variance > 0).all()
     with pytest.raises(ValueError, match="context_sampling"):
         DTSInfer(POINT, **tiny_kwargs(context_sampling="sometimes"))
     with pytest.raises(ValueError, match="needs context_sampling='visit'"):

@@ -7,34 +7,39 @@ import pytest
 import torch as th
 
 from sb3_dtsinfer.common.posterior import TaskPosterior
-from sb3_dtsinfer.common.task_encoder import product_of_gaussians
+from sb3_dtsinfer.common.task_encoder import gaussian_from_natural
+
+
+def diagonal_factors(means: th.Tensor, variances: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """Natural parameters of diagonal factors ``N(means, diag(variances))``."""
+    return th.diag_embed(1 / variances), means / variances
 
 
 def test_running_product_equals_batch_product_and_reset() -> None:
-    means, variances = th.randn(2, 6, 3), th.rand(2, 6, 3) + 0.2
+    precisions, etas = diagonal_factors(th.randn(2, 6, 3), th.rand(2, 6, 3) + 0.2)
     posterior = TaskPosterior(n_envs=2, latent_dim=3)
     for step in range(6):
-        posterior.observe(means[:, step], variances[:, step])
-    batch_mean, batch_variance = product_of_gaussians(means, variances)
+        posterior.observe(precisions[:, step], etas[:, step])
+    batch = gaussian_from_natural(precisions.sum(1), etas.sum(1))
     mean, variance = posterior.distribution()
-    th.testing.assert_close(mean, batch_mean)
-    th.testing.assert_close(variance, batch_variance)
+    th.testing.assert_close(mean, batch.mean)
+    th.testing.assert_close(variance, batch.variance)
     posterior.reset([1])
     mean, variance = posterior.distribution()
     th.testing.assert_close(mean[1], th.zeros(3))
     th.testing.assert_close(variance[1], th.ones(3))
     assert posterior.n_transitions.tolist() == [6, 0]
-    posterior.observe(means[:1, 0], variances[:1, 0], [1])
+    posterior.observe(precisions[:1, 0], etas[:1, 0], [1])
     np.testing.assert_allclose(
         posterior.distribution()[0][1].numpy(),
-        product_of_gaussians(means[:1, :1], variances[:1, :1])[0][0].numpy(),
+        gaussian_from_natural(precisions[0, 0], etas[0, 0]).mean.numpy(),
         rtol=1e-6,
     )
 
 
 def test_episode_mode_freezes_the_latent_until_the_next_episode_and_step_mode_follows() -> None:
     th.manual_seed(0)
-    factor = (th.full((1, 2), 2.0), th.full((1, 2), 0.5))
+    factor = diagonal_factors(th.full((1, 2), 2.0), th.full((1, 2), 0.5))
     episode, step = TaskPosterior(1, 2, "episode"), TaskPosterior(1, 2, "step")
     for posterior in (episode, step):
         posterior.start_episode(sample=False)
@@ -48,13 +53,15 @@ def test_episode_mode_freezes_the_latent_until_the_next_episode_and_step_mode_fo
 def test_sampling_noise_and_acting_on_the_prior() -> None:
     th.manual_seed(0)
     posterior = TaskPosterior(3, 4)
-    posterior.observe(th.ones(3, 4), th.full((3, 4), 0.01))
+    posterior.observe(*diagonal_factors(th.ones(3, 4), th.full((3, 4), 0.01)))
     posterior.start_episode(from_prior=np.array([True, False, False]))
-    mean, _variance = posterior.distribution()
-    th.testing.assert_close(posterior.episode_variance[0], th.ones(4), msg="env 0 acts on the prior")
+    mean, variance = posterior.distribution()
+    th.testing.assert_close(posterior.episode_scale[0], th.eye(4), msg="env 0 acts on the prior")
     th.testing.assert_close(posterior.episode_mean[1:], mean[1:])
+    th.testing.assert_close(posterior.episode_scale[1:].diagonal(dim1=1, dim2=2), variance[1:].sqrt())
     sample = posterior.latent()
-    th.testing.assert_close(sample, posterior.episode_mean + posterior.episode_variance.sqrt() * posterior.noise)
+    expected = posterior.episode_mean + (posterior.episode_scale @ posterior.noise.unsqueeze(-1)).squeeze(-1)
+    th.testing.assert_close(sample, expected)
     assert posterior.noise.abs().sum() > 0 and not th.allclose(sample[1:], mean[1:])
     posterior.reset()
     th.testing.assert_close(posterior.latent(), th.zeros(3, 4), msg="reset: the prior mean, no noise")
@@ -62,9 +69,9 @@ def test_sampling_noise_and_acting_on_the_prior() -> None:
 
 def test_copy_is_independent_and_combined_pools_every_env() -> None:
     posterior = TaskPosterior(2, 3)
-    posterior.observe(th.randn(2, 3), th.rand(2, 3) + 0.5)
+    posterior.observe(*diagonal_factors(th.randn(2, 3), th.rand(2, 3) + 0.5))
     copy = posterior.copy()
-    copy.observe(th.randn(2, 3), th.rand(2, 3) + 0.5)
+    copy.observe(*diagonal_factors(th.randn(2, 3), th.rand(2, 3) + 0.5))
     assert posterior.n_transitions.tolist() == [1, 1] and copy.n_transitions.tolist() == [2, 2]
     merged = posterior.combined()
     assert merged.n_envs == 1 and merged.n_transitions.tolist() == [2]

@@ -1,51 +1,85 @@
-"""Encoder1: product-of-Gaussians posterior against a hand computation, KL against torch.distributions."""
+"""Encoder1: product-of-Gaussians posteriors against hand computations, both factor kinds, KLs against torch."""
 
 from __future__ import annotations
 
 import pytest
 import torch as th
-from torch.distributions import Normal, kl_divergence
+from torch.distributions import MultivariateNormal, Normal, kl_divergence
 
-from sb3_dtsinfer.common.task_encoder import TaskEncoder, kl_to_standard_normal, product_of_gaussians
+from sb3_dtsinfer.common.task_encoder import LatentGaussian, TaskEncoder, gaussian_from_natural, kl_to_standard_normal
 
 
-def test_product_of_gaussians_matches_hand_computation() -> None:
-    means = th.tensor([[[1.0, -2.0], [3.0, 0.5]]])  # one task, two factors, latent size 2
-    variances = th.tensor([[[0.5, 2.0], [0.25, 1.0]]])
-    mean, variance = product_of_gaussians(means, variances)
+def diagonal_natural(means: th.Tensor, variances: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """Natural parameters of diagonal factors ``N(means, diag(variances))``."""
+    return th.diag_embed(1 / variances), means / variances
+
+
+def test_product_of_diagonal_factors_matches_hand_computation() -> None:
+    precision, eta = diagonal_natural(th.tensor([[1.0, -2.0], [3.0, 0.5]]), th.tensor([[0.5, 2.0], [0.25, 1.0]]))
+    posterior = gaussian_from_natural(precision.sum(0), eta.sum(0))
     # prior N(0, 1) times both factors: precision 1 + 1/0.5 + 1/0.25 = 7 (dim 0), 1 + 1/2 + 1 = 2.5 (dim 1)
-    expected_variance = th.tensor([[1 / 7, 1 / 2.5]])
-    expected_mean = th.tensor([[(1.0 / 0.5 + 3.0 / 0.25) / 7, (-2.0 / 2.0 + 0.5 / 1.0) / 2.5]])
-    th.testing.assert_close(variance, expected_variance)
-    th.testing.assert_close(mean, expected_mean)
+    th.testing.assert_close(posterior.variance, th.tensor([1 / 7, 1 / 2.5]))
+    th.testing.assert_close(posterior.mean, th.tensor([(1.0 / 0.5 + 3.0 / 0.25) / 7, (-2.0 / 2.0 + 0.5 / 1.0) / 2.5]))
+    th.testing.assert_close(posterior.covariance[0, 1], th.tensor(0.0))
 
 
-def test_product_with_mask_drops_factors_and_empty_context_is_the_prior() -> None:
-    means, variances = th.randn(3, 4, 5), th.rand(3, 4, 5) + 0.1
-    mask = th.tensor([[1.0, 1.0, 0.0, 0.0], [1.0, 1.0, 1.0, 1.0], [0.0, 0.0, 0.0, 0.0]])
-    mean, variance = product_of_gaussians(means, variances, mask)
-    first_two = product_of_gaussians(means[:1, :2], variances[:1, :2])
-    th.testing.assert_close(mean[0], first_two[0][0])
-    th.testing.assert_close(variance[0], first_two[1][0])
-    th.testing.assert_close(mean[2], th.zeros(5))
-    th.testing.assert_close(variance[2], th.ones(5))
+def test_rank_one_factors_are_linear_gaussian_observations() -> None:
+    """Observations ``b_i = u_i . z + N(0, 1)``: the posterior is the Bayesian linear regression's."""
+    directions, targets = th.tensor([[1.0, 0.0], [1.0, 1.0], [0.0, 2.0]]), th.tensor([0.5, -1.0, 2.0])
+    precision = th.einsum("ni,nj->ij", directions, directions)
+    posterior = gaussian_from_natural(precision, (directions * targets[:, None]).sum(0))
+    expected_covariance = th.linalg.inv(th.eye(2) + directions.T @ directions)
+    th.testing.assert_close(posterior.covariance, expected_covariance)
+    th.testing.assert_close(posterior.mean, expected_covariance @ directions.T @ targets)
+    assert posterior.covariance[0, 1].abs() > 0.05, "correlated: what a diagonal factor cannot give"
+
+
+@pytest.mark.parametrize("factor", ["diagonal", "rank_one"])
+def test_encoder_weights_drop_factors_and_an_empty_context_is_the_prior(factor: str) -> None:
+    encoder = TaskEncoder(context_dim=7, latent_dim=3, net_arch=[16], factor=factor)
+    context = th.randn(3, 4, 7)
+    weights = th.tensor([[1.0, 1.0, 0.0, 0.0], [2.0, 2.0, 2.0, 2.0], [0.0, 0.0, 0.0, 0.0]])
+    posterior = encoder.posterior(context, weights)
+    first_two = encoder.posterior(context[:1, :2])
+    th.testing.assert_close(posterior.mean[0], first_two.mean[0])
+    th.testing.assert_close(posterior.covariance[0], first_two.covariance[0])
+    twice = encoder.posterior(th.cat([context[1:2], context[1:2]], dim=1))
+    th.testing.assert_close(posterior.covariance[1], twice.covariance[0], msg="weight 2 counts a factor twice")
+    th.testing.assert_close(posterior.mean[2], th.zeros(3))
+    th.testing.assert_close(posterior.covariance[2], th.eye(3))
+    precision, eta = encoder(context)
+    assert precision.shape == (3, 4, 3, 3) and eta.shape == (3, 4, 3)
+    assert (th.linalg.eigvalsh(precision) > -1e-6).all(), "positive semi-definite factor precisions"
 
 
 def test_kl_matches_torch_distributions() -> None:
     mean, variance = th.randn(6, 5), th.rand(6, 5) * 3 + 0.05
     expected = kl_divergence(Normal(mean, variance.sqrt()), Normal(th.zeros(5), th.ones(5))).sum(-1)
     th.testing.assert_close(kl_to_standard_normal(mean, variance), expected)
+    root = th.randn(6, 5, 5)
+    covariance = root @ root.transpose(1, 2) + 0.1 * th.eye(5)
+    full = LatentGaussian(mean, covariance).kl_to_standard_normal()
+    reference = kl_divergence(MultivariateNormal(mean, covariance), MultivariateNormal(th.zeros(5), th.eye(5)))
+    th.testing.assert_close(full, reference, rtol=1e-4, atol=1e-4)
 
 
-def test_encoder_shapes_and_positive_variances() -> None:
+def test_samples_have_the_posterior_s_covariance() -> None:
+    th.manual_seed(0)
+    covariance = th.tensor([[1.0, 0.8], [0.8, 1.0]])
+    gaussian = LatentGaussian(th.tensor([1.0, -1.0]).expand(20000, 2), covariance.expand(20000, 2, 2))
+    samples = gaussian.rsample()
+    th.testing.assert_close(samples.mean(0), th.tensor([1.0, -1.0]), atol=0.03, rtol=0)
+    th.testing.assert_close(th.cov(samples.T), covariance, atol=0.03, rtol=0)
+
+
+def test_encoder_shapes_and_invalid_arguments() -> None:
     encoder = TaskEncoder(context_dim=7, latent_dim=3, net_arch=[16])
-    factor_means, factor_variances = encoder(th.randn(4, 10, 7))
-    assert factor_means.shape == factor_variances.shape == (4, 10, 3)
-    assert (factor_variances > 0).all()
-    mean, variance = encoder.posterior(th.randn(4, 10, 7))
-    assert mean.shape == variance.shape == (4, 3)
+    posterior = encoder.posterior(th.randn(4, 10, 7))
+    assert posterior.mean.shape == posterior.variance.shape == (4, 3) and (posterior.variance > 0).all()
     with pytest.raises(ValueError, match="latent size"):
         TaskEncoder(7, 0, [16])
+    with pytest.raises(ValueError, match="factor"):
+        TaskEncoder(7, 2, [16], factor="full")
 
 
 def test_reward_decoder_is_optional_and_learns_a_latent_dependent_reward() -> None:

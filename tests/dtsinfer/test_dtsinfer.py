@@ -143,7 +143,7 @@ def test_step_mode_posterior_follows_the_context(tiny_kwargs) -> None:
     model.observe_context(*transition)
     model.refresh_acting_latent()
     rows = th.tensor([[0.0, 0.0, 1.0, 1.0, -1.0, 0.1, 0.1]])
-    expected = model.policy.task_encoder.posterior(rows.unsqueeze(1))[0]
+    expected = model.policy.task_encoder.posterior(rows.unsqueeze(1)).mean
     th.testing.assert_close(model.policy.task_latent, expected.detach())
     model.task_posterior.context_update = "episode"
     model.refresh_acting_latent()
@@ -194,7 +194,7 @@ def test_reward_decoder_trains_the_task_encoder_and_is_saved(tiny_kwargs, tmp_pa
         with th.no_grad():
             context = model.replay_buffer.context.gather(task_ids, np.tile(np.arange(8), (len(task_ids), 1)))
             rows = th.as_tensor(np.concatenate([context[0], context[1], context[4][..., None], context[2]], -1))
-            z_c = model.policy.task_encoder.posterior(rows)[0].repeat_interleave(8, dim=0)
+            z_c = model.policy.task_encoder.posterior(rows).mean.repeat_interleave(8, dim=0)
             transitions = model.replay_buffer.transitions.gather(task_ids, np.tile(np.arange(8), (len(task_ids), 1)))
             inputs = th.as_tensor(np.concatenate([transitions[0], transitions[1], transitions[2]], -1)).flatten(0, 1)
             rewards = th.as_tensor(transitions[4]).reshape(-1, 1)
