@@ -1,6 +1,7 @@
 """PointNav adaptation of DTSInfer variants against the oracle: the measurements of the fidelity issue.
 
-Usage: ``python benchmarks/pointnav_fidelity.py VARIANT SEED [--steps 100000] [--out benchmarks/results/fidelity]``
+Usage: ``python benchmarks/pointnav_fidelity.py VARIANT SEED [--steps 100000] [--out benchmarks/results/fidelity]``;
+``python benchmarks/pointnav_fidelity.py --table [--out DIR]`` prints the markdown table of every result in ``DIR``.
 
 Variants (DTSInfer on ``MultiTaskPointNav-v0``, nets 128-128, one torch thread, else the package defaults):
 
@@ -67,13 +68,46 @@ def posterior_std(model: DTSInfer, tasks: list[dict]) -> dict[str, float]:
     return stds
 
 
+def markdown_table(folder: Path) -> str:
+    """One row per variant: the mean (and per-seed) returns by episode, read-out and posterior stds of its runs."""
+    runs: dict[str, list[dict[str, Any]]] = {}
+    for path in sorted(folder.glob("*_seed*.json")):
+        record = json.loads(path.read_text())
+        if "variant" in record:  # (the folder also holds other results)
+            runs.setdefault(record["variant"], []).append(record)
+    lines = [
+        "| variant | seeds | return by episode 1-5 (mean over seeds) | per seed, episodes 2 / 3 | read-out R^2 | "
+        "posterior std: training / acting after 1 / 2 episodes |",
+        "|---|---|---|---|---|---|",
+    ]
+    for variant, records in runs.items():
+        curve = np.mean([record["returns_by_episode"] for record in records], axis=0)
+        per_seed = "; ".join(f"{r['returns_by_episode'][1]:.0f} / {r['returns_by_episode'][2]:.0f}" for r in records)
+        readout = ", ".join(f"{r['task_readout_r2']:.2f}" for r in records if "task_readout_r2" in r) or "-"
+        stds = "; ".join(
+            " / ".join(f"{value:.2f}" for value in r["posterior_std"].values()) for r in records if "posterior_std" in r
+        )
+        seeds = ",".join(str(r["seed"]) for r in records)
+        row = (
+            f"| {variant} | {seeds} | {', '.join(f'{v:.1f}' for v in curve)} | {per_seed} | {readout} | {stds or '-'} |"
+        )
+        lines.append(row)
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("variant", choices=sorted(VARIANTS))
-    parser.add_argument("seed", type=int)
+    parser.add_argument("variant", nargs="?", choices=sorted(VARIANTS))
+    parser.add_argument("seed", nargs="?", type=int)
     parser.add_argument("--steps", type=int, default=100_000)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/fidelity"))
+    parser.add_argument("--table", action="store_true", help="print the table of the results in --out, run nothing")
     args = parser.parse_args()
+    if args.table:
+        print(markdown_table(args.out))
+        return
+    if args.variant is None or args.seed is None:
+        parser.error("VARIANT and SEED are required (or --table)")
     th.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
     oracle = args.variant == "oracle"

@@ -12,7 +12,9 @@
 MultiTaskPointNav-v0:
   n_timesteps: !!float 5e4  # the reproduction's "small" budget; 30k already shows adaptation
   policy: 'MlpPolicy'
-  policy_kwargs: "dict(net_arch=[128, 128])"  # a 2-D task: small nets, as in the PointNav measurements
+  # a 2-D task: small nets; rank-one Encoder1 factors (not the paper's diagonal ones): at 100k steps they reach
+  # -25 / -32 in adaptation episode 3 where diagonal factors reach -82 to -169 (docs/pointnav_investigation.md 8)
+  policy_kwargs: "dict(net_arch=[128, 128], task_factor='rank_one')"
   callback:
     - sb3_dtsinfer.MetaEvalCallback:
         eval_env: MultiTaskPointNav-v0
