@@ -13,7 +13,8 @@ MultiTaskPointNav-v0:
   n_timesteps: !!float 5e4  # the reproduction's "small" budget; 30k already shows adaptation
   policy: 'MlpPolicy'
   # a 2-D task: small nets; rank-one Encoder1 factors (not the paper's diagonal ones): at 100k steps they reach
-  # -25 / -32 in adaptation episode 3 where diagonal factors reach -82 to -169 (docs/pointnav_investigation.md 8)
+  # -25 to -34 in adaptation episode 3 (3 seeds) where diagonal factors reach -82 to -169
+  # (docs/pointnav_investigation.md, section 8)
   policy_kwargs: "dict(net_arch=[128, 128], task_factor='rank_one')"
   callback:
     - sb3_dtsinfer.MetaEvalCallback:

@@ -9,7 +9,11 @@ owns what both algorithms share, in a fixed order, so that a subclass only fills
   ``_before_networks`` / ``_after_networks`` hooks around SB3's, and the acting :class:`TaskPosterior`;
 - ``learn()`` with the task schedule (:class:`MetaTaskCallback`) in front of the user's callbacks;
 - acting: the posterior glue the schedule and adaptation call (:class:`TaskInferenceAgent`);
-- training: meta-batch sampling, ``z_c`` of each task's context (eq. 1) and the joint critic-plus-encoder step.
+- training: meta-batch sampling, ``z_c`` of each task's context (eq. 1) and the joint critic-plus-encoder step;
+- meta-test fine-tuning from the meta-parameters.
+
+The module is longer than the project's ~350-line guide on purpose: it is the one class that both algorithms'
+shared state lives in; splitting it would bring back mixins that a subclass must combine in a fixed order.
 """
 
 from __future__ import annotations
