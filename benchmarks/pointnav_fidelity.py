@@ -10,6 +10,7 @@ Variants (DTSInfer on ``MultiTaskPointNav-v0``, nets 128-128, one torch thread, 
 - ``no_prior``: ``use_meta_prior=False`` (Table II "w/o prior");
 - ``uniform``: ``context_sampling="uniform"`` (training contexts as before the fidelity issue);
 - ``rank_one``: Encoder1 with rank-one factors (``policy_kwargs={"task_factor": "rank_one"}``);
+- ``rank_one_no_prior``: the same with ``use_meta_prior=False``;
 - ``oracle``: the goal in the observation (``oracle=True``) and task inference, state inference and the meta prior
   off: TD3 (with DTSInfer's ``action_l2``) that sees the task, the upper bound.
 
@@ -43,6 +44,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "no_prior": {"use_meta_prior": False},
     "uniform": {"context_sampling": "uniform"},
     "rank_one": {"policy_kwargs": {"task_factor": "rank_one"}},
+    "rank_one_no_prior": {"policy_kwargs": {"task_factor": "rank_one"}, "use_meta_prior": False},
     "oracle": {"use_task_inference": False, "use_state_inference": False, "use_meta_prior": False},
 }
 

@@ -168,3 +168,19 @@ def test_two_envs_never_visit_the_same_task_at_once(tiny_kwargs) -> None:
 
     model.learn(200 * 6, callback=record)
     assert len(visits) == 3 and all(first != second for first, second in visits)
+
+
+def test_rank_one_factors_train_adapt_and_survive_save_load(tiny_kwargs, tmp_path: Path) -> None:
+    policy_kwargs = {**tiny_kwargs()["policy_kwargs"], "task_factor": "rank_one"}
+    model = DTSInfer(POINT, **tiny_kwargs(policy_kwargs=policy_kwargs))
+    assert model.policy.task_encoder.factor == "rank_one"
+    model.learn(300)
+    env = gym.make(POINT)
+    model.adapt(env, n_episodes=1, task=env.unwrapped.test_tasks[0])
+    covariance = model.task_posterior.gaussian().covariance[0]
+    assert covariance[0, 1].abs() > 0 and model.policy.task_latent.abs().sum() > 0, "a correlated posterior acts"
+    model.save(tmp_path / "model.zip")
+    loaded = DTSInfer.load(tmp_path / "model.zip")
+    assert loaded.policy.task_encoder.factor == "rank_one"
+    for name, tensor in model.policy.state_dict().items():
+        th.testing.assert_close(loaded.policy.state_dict()[name], tensor, rtol=0, atol=0)
