@@ -64,9 +64,9 @@ def run_posterior_episodes(
     for episode in range(n_episodes):
         obs = env.reset()
         exploring = episode < exploration_episodes
-        if episode == 0 or not exploring:
+        if episode == 0 or not exploring:  # exploring episodes keep the first one's prior sample
             agent.start_episodes(np.arange(n_envs), from_prior=np.full(n_envs, exploring), sample=sample_latent)
-        agent.refresh_acting_latent()
+            agent.refresh_acting_latent()
         running = np.ones(n_envs, dtype=bool)
         while running.any():
             actions, _ = agent.predict(obs, deterministic=deterministic)
