@@ -101,11 +101,16 @@ class TaskEncoder(nn.Module):
         :param context: ``(..., context_dim)`` transitions
         :return: precisions ``(..., latent_dim, latent_dim)`` and ``eta = precision @ mean``, ``(..., latent_dim)``
         """
+        precision, eta = self._factors(context)
+        return (th.diag_embed(precision) if self.factor == "diagonal" else precision), eta
+
+    def _factors(self, context: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """As :meth:`forward`, with the precisions of diagonal factors as their diagonals ``(..., latent_dim)``."""
         out = self.net(context)
         if self.factor == "diagonal":
             mean, raw_variance = out.split(self.latent_dim, dim=-1)
             precision = 1.0 / F.softplus(raw_variance).clamp_min(MIN_FACTOR_VARIANCE)
-            return th.diag_embed(precision), mean * precision
+            return precision, mean * precision
         direction, target = out[..., : self.latent_dim], out[..., self.latent_dim :]
         return direction.unsqueeze(-1) * direction.unsqueeze(-2), direction * target
 
@@ -117,10 +122,13 @@ class TaskEncoder(nn.Module):
             counts it ``w`` times, so that a subset of a larger context stands for the whole of it)
         :return: the posterior of each set, mean ``(n_tasks, latent_dim)``
         """
-        precision, eta = self(context)
+        precision, eta = self._factors(context)
+        diagonal = self.factor == "diagonal"
         if weights is not None:
-            precision, eta = precision * weights[..., None, None], eta * weights.unsqueeze(-1)
-        return gaussian_from_natural(precision.sum(dim=-3), eta.sum(dim=-2))
+            precision = precision * (weights.unsqueeze(-1) if diagonal else weights[..., None, None])
+            eta = eta * weights.unsqueeze(-1)
+        precision_sum = precision.sum(dim=-2) if diagonal else precision.sum(dim=-3)
+        return gaussian_from_natural(th.diag_embed(precision_sum) if diagonal else precision_sum, eta.sum(dim=-2))
 
     def reward_loss(self, transitions: th.Tensor, rewards: th.Tensor, z_c: th.Tensor) -> th.Tensor:
         """Mean squared error of the reward decoder's ``r ~ f(s, a, s', z_c)`` on transitions of the latents' tasks.
