@@ -6,7 +6,7 @@ Usage: ``python benchmarks/pointnav_protocols.py MODEL.zip [MODEL.zip ...] [--fi
 For each model, on the 20 held-out goals (3 episodes from the prior, posterior sampling, deterministic actions):
 
 - ``inference``: the posterior re-inferred after every episode (the package's default protocol);
-- ``explore2``: PEARL's protocol, two episodes on one prior sample, then the posterior of both (episode 3 is the
+- ``explore2``: PEARL's protocol, two episodes on prior samples (one each), then the posterior of both (episode 3 is the
   adapted return);
 - ``fine_tune``: the posterior after the first episode *and* ``--fine-tune-steps`` gradient steps of the training
   loss on that episode's transitions, from the meta-parameters (``evaluate_adaptation(..., fine_tune_steps=K)``;

@@ -143,7 +143,17 @@ def test_ablations_from_the_command_line(flag: str, missing: str | None, tmp_pat
 @pytest.mark.parametrize(
     ("algo", "params"),
     [
-        ("pearl", [*TINY, "context_batch_size:8"]),
+        (  # the reference schedule without initial data: iterations of one 400-step visit and 20 gradient steps
+            "pearl",
+            [
+                "initial_episodes:0",
+                "tasks_per_iteration:1",
+                "train_steps_per_iteration:20",
+                "batch_size:8",
+                "context_batch_size:8",
+                "policy_kwargs:dict(net_arch=[32, 32])",
+            ],
+        ),
         ("ppo_lstm", ["n_envs:1", "n_steps:64", "batch_size:64", LSTM]),
     ],
 )

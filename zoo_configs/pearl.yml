@@ -1,14 +1,17 @@
 # PEARL (Rakelly et al., 2019) on SB3's SAC: python -m sb3_dtsinfer.train --algo pearl --env ENV_ID
-# Defaults of sb3_dtsinfer.PEARL follow the PEARL reference (../shared/reference/meta-rl-facts.md): latent 5,
-# encoder 3 x 200, KL weight 0.1, lr 3e-4, batch 256, meta-batch 16 tasks, context batch 100, reward scale 5,
-# SAC's entropy coefficient fixed at 1 (PEARL's), and per task visit 2 prior-z episodes (400 steps, into both
-# buffers) + 3 posterior-z episodes (600 steps, RL buffer only). Budgets and eval callbacks match dtsinfer.yml.
+# Defaults of sb3_dtsinfer.PEARL follow the PEARL reference (katerakelly/oyster, configs/default.py): latent 5,
+# encoder 3 x 200, KL weight 0.1 summed over the meta-batch, lr 3e-4, batch 256 per task x meta-batch 16 tasks,
+# context batch 100, reward scale 5, SAC's entropy coefficient fixed at 1, and the reference's collection schedule
+# with each env family's step counts (sb3_dtsinfer.pearl.REFERENCE_SCHEDULES). The entries add the per-env settings
+# of the reference's configs/*.json besides the schedule: meta-batch and context batch, the KL weight, and the
+# evaluation's exploration trajectories (num_exp_traj_eval). Budgets match dtsinfer.yml.
 
 MultiTaskPointNav-v0:
   n_timesteps: !!float 5e4
   policy: 'MlpPolicy'
   # PointNav: the nets of the DTSInfer and TD3 entries, so the comparison differs in the algorithm only
   policy_kwargs: "dict(net_arch=[128, 128], task_encoder_arch=[128, 128])"
+  context_batch_size: 64  # point-robot: the reference's default embedding batch
   callback:
     - sb3_dtsinfer.MetaEvalCallback:
         eval_env: MultiTaskPointNav-v0
@@ -26,22 +29,29 @@ MultiTaskCheetahVel-v0: &mujoco
         eval_freq: 50000
         n_episodes: 3
         n_tasks: 10
+        exploration_episodes: 2  # num_exp_traj_eval: 2 trajectories on prior samples, the 3rd is the adapted one
 
 MultiTaskCheetahFwdBack-v0:
   <<: *mujoco
+  task_batch_size: 4  # cheetah-dir: meta_batch 4 (its 2 tasks)
+  context_batch_size: 256
   callback:
     - sb3_dtsinfer.MetaEvalCallback:
         eval_env: MultiTaskCheetahFwdBack-v0
         eval_freq: 50000
         n_episodes: 3
         n_tasks: 2
+        exploration_episodes: 2
 
 MultiTaskAntGoal-v0:
   <<: *mujoco
   kl_weight: 1.0  # PEARL's KL weight on ant-goal
+  task_batch_size: 10  # ant-goal: meta_batch 10
+  context_batch_size: 256
   callback:
     - sb3_dtsinfer.MetaEvalCallback:
         eval_env: MultiTaskAntGoal-v0
         eval_freq: 50000
         n_episodes: 3
         n_tasks: 10
+        exploration_episodes: 2

@@ -39,8 +39,9 @@ def run_posterior_episodes(
 
     The posterior is updated after every step with ``context_update="step"``, else between episodes. Each episode
     acts on ``mean + std * eps`` (``sample_latent``, one ``eps`` per episode, PEARL's posterior sampling) or on the
-    mean. With ``exploration_episodes=N`` (PEARL's evaluation: 2) the first ``N`` episodes all act on one prior
-    sample and only collect context; the posterior over all of it is inferred after them. The posteriors are left in
+    mean. With ``exploration_episodes=N`` (PEARL's evaluation: 2) the first ``N`` episodes act on prior samples (a
+    fresh one per episode, as the reference's sampler draws ``z`` after each trajectory) and only collect context;
+    the posterior over all of it is inferred after them. The posteriors are left in
     the agent's ``task_posterior``.
 
     :param agent: a meta-RL algorithm with a task posterior
@@ -49,7 +50,7 @@ def run_posterior_episodes(
     :param n_episodes: episodes per sub-env
     :param deterministic: deterministic actions
     :param sample_latent: act on posterior samples instead of the posterior mean
-    :param exploration_episodes: episodes on one prior sample before the posterior is first inferred
+    :param exploration_episodes: episodes on prior samples before the posterior is first inferred
     :param fine_tune_steps: after the exploration episodes (or the first episode without them), that many gradient
         steps of the agent's training loss on the transitions collected so far (``agent.fine_tune``): the
         meta-parameters as an initialisation (paper section IV); the fine-tuned networks stay in the agent
@@ -64,9 +65,8 @@ def run_posterior_episodes(
     for episode in range(n_episodes):
         obs = env.reset()
         exploring = episode < exploration_episodes
-        if episode == 0 or not exploring:  # exploring episodes keep the first one's prior sample
-            agent.start_episodes(np.arange(n_envs), from_prior=np.full(n_envs, exploring), sample=sample_latent)
-            agent.refresh_acting_latent()
+        agent.start_episodes(np.arange(n_envs), from_prior=np.full(n_envs, exploring), sample=sample_latent)
+        agent.refresh_acting_latent()
         running = np.ones(n_envs, dtype=bool)
         while running.any():
             actions, _ = agent.predict(obs, deterministic=deterministic)

@@ -114,6 +114,8 @@ class MetaRLAlgorithm:
     _last_obs: Any
     _vec_normalize_env: Any
     policy_aliases: dict[str, Any]
+    #: whether ``batch_size`` counts RL transitions per task of the meta-batch (PEARL) instead of in all
+    batch_size_per_task: bool = False
 
     def __init__(
         self,
@@ -143,7 +145,7 @@ class MetaRLAlgorithm:
             task_batch_size,
             context_batch_size,
             context_capacity,
-            algorithm_kwargs.get("batch_size", 256),
+            algorithm_kwargs.get("batch_size", 256) * (task_batch_size if self.batch_size_per_task else 1),
             context_sampling,
             inner_loop,
         )
@@ -186,8 +188,14 @@ class MetaRLAlgorithm:
         self._after_networks()
         if getattr(self, "task_schedule", None) is None:  # load() restores the saved schedule and its generator
             n_tasks = len(self.train_tasks) if self.train_tasks else 1
-            self.task_schedule = TaskSchedule(n_tasks, self.episodes_per_task, schedule_seed)
+            self.task_schedule = TaskSchedule(
+                n_tasks, self.episodes_per_task, schedule_seed, initial_episodes=self.initial_sweep_episodes()
+            )
         self.task_posterior = TaskPosterior(self.n_envs, self.z_c_dim, self.context_update, self.device)
+
+    def initial_sweep_episodes(self) -> int:
+        """Episodes per task of the schedule's initial sweep over every training task (default 0: no sweep)."""
+        return 0
 
     def _before_networks(self) -> None:
         """Hook: adjust the policy kwargs (or anything SB3's ``_setup_model`` reads) before the networks exist."""
@@ -251,10 +259,13 @@ class MetaRLAlgorithm:
         return [callback if isinstance(callback, BaseCallback) else ConvertCallback(callback)]
 
     # ----- acting: the posterior glue of the schedule and of adaptation ------------------------------------------
-    def visit_phase(self, visit_episode: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def visit_phase(
+        self, visit_episode: np.ndarray, in_sweep: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """How the episodes of a task visit collect data, by their index inside the visit.
 
         :param visit_episode: index of each running episode inside its visit (0 .. ``episodes_per_task - 1``)
+        :param in_sweep: whether each episode's visit belongs to the schedule's initial sweep (default: none)
         :return: ``(acts_on_prior, collects_context)``: whether the episode acts on a prior sample (instead of the
             posterior of the visit's context so far), and whether its transitions enter the context buffer and the
             posterior. Default: every episode acts on the posterior and collects context
@@ -294,6 +305,11 @@ class MetaRLAlgorithm:
         """New episodes: freeze the posterior they start from and draw their sampling noise (see
         :meth:`TaskPosterior.start_episode`)."""
         self.task_posterior.start_episode(env_indices, sample=sample, from_prior=from_prior)
+
+    def start_training_episodes(self, env_indices: np.ndarray, from_prior: np.ndarray) -> None:
+        """New training episodes (the task schedule's call): by default :meth:`start_episodes` with posterior
+        sampling."""
+        self.start_episodes(env_indices, from_prior=from_prior)
 
     def refresh_acting_latent(self) -> None:
         """Let the policy act on the posterior's current ``z_c`` (one row per environment)."""

@@ -32,7 +32,7 @@ class AdaptationResult:
     :ivar tasks: the evaluated tasks, in row order
     :ivar all_returns: ``(n_repeats, n_tasks, n_episodes)`` before averaging
     :ivar latents: ``(n_repeats, n_tasks, z_c_dim)`` posterior means after the last episode
-    :ivar exploration_episodes: how many of the first episodes only explored (on a prior sample, before the
+    :ivar exploration_episodes: how many of the first episodes only explored (on prior samples, before the
         posterior was first inferred; PEARL's protocol: 2); the later ones are the adapted returns
     """
 
@@ -76,9 +76,9 @@ def evaluate_adaptation(
     """Meta-test returns by episode index on each task, starting from the prior (PEARL's protocol).
 
     By default the posterior is re-inferred from the first episode on (after each episode, or each step with
-    ``context_update="step"``). PEARL's reference evaluates with ``exploration_episodes=2``: two trajectories on one
-    prior sample collect context, the posterior over both is then inferred, and the following episodes are reported
-    as the adapted return (:attr:`AdaptationResult.adapted_mean`).
+    ``context_update="step"``). PEARL's reference evaluates with ``exploration_episodes=2``: two trajectories on
+    prior samples (one each) collect context, the posterior over both is then inferred, and the following episodes
+    are reported as the adapted return (:attr:`AdaptationResult.adapted_mean`).
 
     :param model: a trained (or loaded) meta-RL model, or a baseline without task inference (see :class:`EpisodicAgent`)
     :param env: a plain env or a VecEnv (wrappers such as the noise models are fine); sub-envs run tasks in parallel
@@ -88,8 +88,8 @@ def evaluate_adaptation(
     :param n_repeats: repetitions of the whole protocol (returns are averaged)
     :param sample_latent: act on a posterior sample ``z_c = mean + std * eps`` (one ``eps`` per episode, PEARL's
         posterior sampling); ``False``: on the posterior mean
-    :param exploration_episodes: episodes on one prior sample before the posterior is first inferred (``<
-        n_episodes``)
+    :param exploration_episodes: episodes on prior samples (a fresh one each, as the reference) before the
+        posterior is first inferred (``< n_episodes``)
     :param fine_tune_steps: per task, after the exploration episodes (or the first episode), that many gradient
         steps on the task's transitions besides inferring ``z_c`` (see ``MetaRLAlgorithm.fine_tune``); the networks
         are put back before the next task

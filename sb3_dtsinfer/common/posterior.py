@@ -10,7 +10,8 @@ evaluated or adapts. Per environment it keeps
   episode's sampling noise ``eps ~ N(0, I)``.
 
 The acting latent is ``z_c = mean + L eps``: of the frozen posterior with ``context_update="episode"`` (PEARL,
-re-inferred between episodes) or of the running one with ``"step"`` (the paper's ``z_ct``).
+re-inferred between episodes) or of the running one with ``"step"`` (the paper's ``z_ct``); an episode started on
+the prior acts on its prior sample to its end in both modes.
 """
 
 from __future__ import annotations
@@ -49,6 +50,8 @@ class TaskPosterior:
         self.episode_mean = th.zeros(n_envs, latent_dim, device=device)
         self.episode_scale = th.eye(latent_dim, device=device).repeat(n_envs, 1, 1)
         self.noise = th.zeros(n_envs, latent_dim, device=device)
+        #: whether each environment's running episode acts on a prior sample
+        self.on_prior = th.zeros(n_envs, dtype=th.bool, device=device)
 
     @property
     def n_envs(self) -> int:
@@ -72,6 +75,7 @@ class TaskPosterior:
         index = self._index(env_indices)
         for tensor in (self.precision_sum, self.eta_sum, self.n_transitions, self.episode_mean, self.noise):
             tensor[index] = 0
+        self.on_prior[index] = False
         self.episode_scale[index] = th.eye(self.latent_dim, device=self.device)
 
     def observe(self, precisions: th.Tensor, etas: th.Tensor, env_indices: EnvIndices = None) -> None:
@@ -86,6 +90,22 @@ class TaskPosterior:
         self.precision_sum[index] += precisions
         self.eta_sum[index] += etas
         self.n_transitions[index] += 1
+
+    def replace_context(
+        self, precision_sums: th.Tensor, eta_sums: th.Tensor, n_transitions: int, env_indices: EnvIndices = None
+    ) -> None:
+        """Make the selected environments' posteriors those of another context (PEARL's reference acts during
+        training on the posterior of a context sampled from the task's encoder buffer).
+
+        :param precision_sums: ``(n, latent_dim, latent_dim)`` summed factor precisions of each new context
+        :param eta_sums: ``(n, latent_dim)`` their summed ``eta``
+        :param n_transitions: transitions in each new context
+        :param env_indices: the ``n`` environments (all, in order, by default)
+        """
+        index = self._index(env_indices)
+        self.precision_sum[index] = precision_sums
+        self.eta_sum[index] = eta_sums
+        self.n_transitions[index] = n_transitions
 
     def gaussian(self) -> LatentGaussian:
         """The running posterior of every environment."""
@@ -108,21 +128,24 @@ class TaskPosterior:
         index = self._index(env_indices)
         gaussian = self.gaussian()
         mean, scale = gaussian.mean[index], gaussian.scale_tril()[index]
+        prior = th.zeros(len(mean), 1, dtype=th.bool, device=self.device)
         if from_prior is not None:
-            prior = th.as_tensor(np.asarray(from_prior), dtype=th.bool, device=self.device).unsqueeze(-1)
+            prior = th.as_tensor(np.asarray(from_prior), dtype=th.bool, device=self.device).reshape(-1, 1)
             eye = th.eye(self.latent_dim, device=self.device)
             mean, scale = mean.masked_fill(prior, 0.0), th.where(prior.unsqueeze(-1), eye, scale)
+        self.on_prior[index] = prior.squeeze(-1)
         self.episode_mean[index] = mean
         self.episode_scale[index] = scale
         self.noise[index] = th.randn_like(mean) if sample else th.zeros_like(mean)
 
     def latent(self) -> th.Tensor:
         """The ``z_c`` every environment acts on now: ``(n_envs, latent_dim)``."""
+        mean, scale = self.episode_mean, self.episode_scale
         if self.context_update == "step":
             gaussian = self.gaussian()
-            mean, scale = gaussian.mean, gaussian.scale_tril()
-        else:
-            mean, scale = self.episode_mean, self.episode_scale
+            frozen = self.on_prior.unsqueeze(-1)
+            mean = th.where(frozen, mean, gaussian.mean)
+            scale = th.where(frozen.unsqueeze(-1), scale, gaussian.scale_tril())
         return mean + (scale @ self.noise.unsqueeze(-1)).squeeze(-1)
 
     def combined(self) -> TaskPosterior:

@@ -22,6 +22,7 @@ class VisitSchedule(Protocol):
 
     task_ids: np.ndarray
     visit_episode: np.ndarray
+    in_sweep: np.ndarray
 
     def start(self, n_envs: int) -> np.ndarray: ...
 
@@ -93,8 +94,11 @@ class TaskInferenceAgent(AdaptingAgent, Protocol):
         """Multiply the factors of transitions ``(s, a, r, s')`` into the posteriors of ``env_indices``."""
         ...
 
-    def visit_phase(self, visit_episode: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(acts_on_prior, collects_context)`` of episodes by their index inside the task visit."""
+    def visit_phase(
+        self, visit_episode: np.ndarray, in_sweep: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(acts_on_prior, collects_context)`` of episodes by their index inside the task visit (and whether the
+        visit belongs to the schedule's initial sweep)."""
         ...
 
     def restart_episodes(self) -> None:
@@ -105,6 +109,10 @@ class TaskInferenceAgent(AdaptingAgent, Protocol):
         self, env_indices: np.ndarray, from_prior: np.ndarray | None = None, sample: bool = True
     ) -> None:
         """New episodes on ``env_indices``: freeze their posterior and draw their sampling noise."""
+        ...
+
+    def start_training_episodes(self, env_indices: np.ndarray, from_prior: np.ndarray) -> None:
+        """New training episodes on ``env_indices`` (the schedule's call; PEARL may load a sampled context first)."""
         ...
 
     def observe_transitions(

@@ -5,6 +5,8 @@ collection for one sampled task; the inner loop of the paper's Algorithm 1). :cl
 schedule's random generator (saved with the model, so a resumed run continues the task sequence) and the per-env
 state; :class:`MetaTaskCallback` drives it during ``learn()``:
 
+- with ``initial_episodes`` (PEARL's reference: initial data on every training task), the first visits sweep every
+  training task once, in a random order, ``initial_episodes`` episodes each;
 - a visit always moves to a task other than the one just visited, and, while enough tasks exist, to one that no
   other environment is visiting (or about to visit), so that no two environments share a task's context buffer;
 - at a visit's end the agent's outer-loop hook runs (DTS-Infer: the blend of eqs. 5-8), the environment's posterior
@@ -27,46 +29,76 @@ class TaskSchedule:
     :param n_tasks: number of training tasks (1 for a single-task env)
     :param episodes_per_task: episodes per visit
     :param seed: seed (or ``SeedSequence``) of the schedule's generator
+    :param initial_episodes: episodes of each visit of the initial sweep (0: no sweep), which visits every task once
+        before the regular visits start; the sweep runs once per schedule (a resumed ``learn()`` continues it)
     """
 
-    def __init__(self, n_tasks: int, episodes_per_task: int, seed: int | np.random.SeedSequence | None = None) -> None:
+    def __init__(
+        self,
+        n_tasks: int,
+        episodes_per_task: int,
+        seed: int | np.random.SeedSequence | None = None,
+        initial_episodes: int = 0,
+    ) -> None:
         self.n_tasks = int(n_tasks)
         self.episodes_per_task = int(episodes_per_task)
+        self.initial_episodes = int(initial_episodes)
         self.rng = np.random.default_rng(seed)
         self.task_ids = np.zeros(0, dtype=np.int64)
         self.next_task_ids = np.zeros(0, dtype=np.int64)
         self.visit_episode = np.zeros(0, dtype=np.int64)
+        #: whether each environment's running (next) visit belongs to the initial sweep
+        self.in_sweep = np.zeros(0, dtype=bool)
+        self.next_in_sweep = np.zeros(0, dtype=bool)
+        #: tasks of the initial sweep not yet visited (``None``: the sweep has not started)
+        self.sweep_queue: list[int] | None = None
 
     def start(self, n_envs: int) -> np.ndarray:
-        """Every environment starts a visit: distinct random tasks while there are enough. Returns the tasks."""
+        """Every environment starts a visit: the sweep's next tasks while it runs, else distinct random tasks while
+        there are enough. Returns the tasks."""
+        if self.initial_episodes and self.sweep_queue is None:
+            self.sweep_queue = self.rng.permutation(self.n_tasks).tolist()
         self.task_ids = self.rng.choice(self.n_tasks, size=n_envs, replace=n_envs > self.n_tasks).astype(np.int64)
-        self.next_task_ids = self.task_ids.copy()
+        self.in_sweep = np.zeros(n_envs, dtype=bool)
+        for env_index in range(min(n_envs, len(self.sweep_queue or []))):
+            self.task_ids[env_index], self.in_sweep[env_index] = self.sweep_queue.pop(0), True  # type: ignore[union-attr]
+        self.next_task_ids, self.next_in_sweep = self.task_ids.copy(), self.in_sweep.copy()
         self.visit_episode = np.zeros(n_envs, dtype=np.int64)
         return self.task_ids.copy()
 
     def draw_next_task(self, env_index: int) -> int:
-        """Draw the task of ``env_index``'s next visit: not its current task, and none that another env visits now
-        or next while such a task exists."""
-        others = np.delete(np.arange(len(self.task_ids)), env_index)
-        busy = {int(self.task_ids[env_index]), *self.task_ids[others].tolist(), *self.next_task_ids[others].tolist()}
-        candidates = [task for task in range(self.n_tasks) if task not in busy]
-        if not candidates:
-            candidates = [task for task in range(self.n_tasks) if task != self.task_ids[env_index]]
-        task = int(self.rng.choice(candidates)) if candidates else int(self.task_ids[env_index])
+        """Draw the task of ``env_index``'s next visit: the sweep's next task while it runs, else not its current task,
+        and none that another env visits now or next while such a task exists."""
+        self.next_in_sweep[env_index] = bool(self.sweep_queue)
+        if self.sweep_queue:
+            task = self.sweep_queue.pop(0)
+        else:
+            others = np.delete(np.arange(len(self.task_ids)), env_index)
+            busy = {int(self.task_ids[env_index]), *self.task_ids[others].tolist()}
+            busy |= set(self.next_task_ids[others].tolist())
+            candidates = [task for task in range(self.n_tasks) if task not in busy]
+            if not candidates:
+                candidates = [task for task in range(self.n_tasks) if task != self.task_ids[env_index]]
+            task = int(self.rng.choice(candidates)) if candidates else int(self.task_ids[env_index])
         self.next_task_ids[env_index] = task
         return task
 
+    def visit_length(self, env_index: int) -> int:
+        """Episodes of ``env_index``'s running visit."""
+        return self.initial_episodes if self.in_sweep[env_index] else self.episodes_per_task
+
     def in_last_episode(self, env_index: int) -> bool:
         """Whether ``env_index`` runs the last episode of its visit (its next task must be set on the env now)."""
-        return bool(self.visit_episode[env_index] == self.episodes_per_task - 1)
+        return bool(self.visit_episode[env_index] == self.visit_length(env_index) - 1)
 
     def end_episode(self, env_index: int) -> bool:
         """``env_index``'s episode ended; returns whether that ended its visit (then the next visit starts)."""
         self.visit_episode[env_index] += 1
-        if self.visit_episode[env_index] < self.episodes_per_task:
+        if self.visit_episode[env_index] < self.visit_length(env_index):
             return False
         self.visit_episode[env_index] = 0
         self.task_ids[env_index] = self.next_task_ids[env_index]
+        self.in_sweep[env_index] = self.next_in_sweep[env_index]
         return True
 
 
@@ -113,8 +145,10 @@ class MetaTaskCallback(BaseCallback):
         self.training_env.env_method("set_task", self.model.train_tasks[task_id], indices=[env_index])
 
     def _start_episodes(self, env_indices: np.ndarray) -> None:
-        acts_on_prior, _ = self.model.visit_phase(self.schedule.visit_episode[env_indices])
-        self.model.start_episodes(env_indices, from_prior=acts_on_prior)
+        acts_on_prior, _ = self.model.visit_phase(
+            self.schedule.visit_episode[env_indices], self.schedule.in_sweep[env_indices]
+        )
+        self.model.start_training_episodes(env_indices, acts_on_prior)
 
     def _clear_pending_contexts(self) -> None:
         """Empty the context buffers of the visits that started (SB3 has stored the old visit's last transition)."""
@@ -125,7 +159,7 @@ class MetaTaskCallback(BaseCallback):
     def _on_step(self) -> bool:
         self._clear_pending_contexts()
         infos = self.locals["infos"]
-        _, collects_context = self.model.visit_phase(self.schedule.visit_episode)
+        _, collects_context = self.model.visit_phase(self.schedule.visit_episode, self.schedule.in_sweep)
         for info, collects in zip(infos, collects_context, strict=True):
             info[COLLECT_CONTEXT] = bool(collects)  # read by the replay buffer, which stores after this call
         self.model.observe_transitions(

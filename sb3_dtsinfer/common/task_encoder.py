@@ -115,12 +115,21 @@ class TaskEncoder(nn.Module):
         return direction.unsqueeze(-1) * direction.unsqueeze(-2), direction * target
 
     def posterior(self, context: th.Tensor, weights: th.Tensor | None = None) -> LatentGaussian:
-        """``q(z_c | c)`` of each context set.
+        """``q(z_c | c)`` of each context set: the unit prior times the factors of :meth:`natural_sum`.
+
+        :param context: ``(n_tasks, n_transitions, context_dim)``
+        :param weights: optional ``(n_tasks, n_transitions)`` factor weights (see :meth:`natural_sum`)
+        :return: the posterior of each set, mean ``(n_tasks, latent_dim)``
+        """
+        return gaussian_from_natural(*self.natural_sum(context, weights))
+
+    def natural_sum(self, context: th.Tensor, weights: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor]:
+        """Summed natural parameters of the factors of each context set (eq. 1's product, without the prior).
 
         :param context: ``(n_tasks, n_transitions, context_dim)``
         :param weights: optional ``(n_tasks, n_transitions)`` factor weights (0 drops a transition from its set; ``w``
             counts it ``w`` times, so that a subset of a larger context stands for the whole of it)
-        :return: the posterior of each set, mean ``(n_tasks, latent_dim)``
+        :return: precision sums ``(n_tasks, latent_dim, latent_dim)`` and ``eta`` sums ``(n_tasks, latent_dim)``
         """
         precision, eta = self._factors(context)
         diagonal = self.factor == "diagonal"
@@ -128,7 +137,7 @@ class TaskEncoder(nn.Module):
             precision = precision * (weights.unsqueeze(-1) if diagonal else weights[..., None, None])
             eta = eta * weights.unsqueeze(-1)
         precision_sum = precision.sum(dim=-2) if diagonal else precision.sum(dim=-3)
-        return gaussian_from_natural(th.diag_embed(precision_sum) if diagonal else precision_sum, eta.sum(dim=-2))
+        return (th.diag_embed(precision_sum) if diagonal else precision_sum), eta.sum(dim=-2)
 
     def reward_loss(self, transitions: th.Tensor, rewards: th.Tensor, z_c: th.Tensor) -> th.Tensor:
         """Mean squared error of the reward decoder's ``r ~ f(s, a, s', z_c)`` on transitions of the latents' tasks.

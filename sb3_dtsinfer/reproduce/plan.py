@@ -44,7 +44,14 @@ BUDGET_STEPS: dict[str, dict[str, int | None]] = {
 #: Smoke runs: tiny nets and warm-ups per Zoo algorithm, so that the whole pipeline runs in seconds.
 SMOKE_OVERRIDES: dict[str, dict[str, Any]] = {
     "dtsinfer": {"learning_starts": 200, "batch_size": 32, "context_batch_size": 8},
-    "pearl": {"learning_starts": 200, "batch_size": 32, "context_batch_size": 8, "task_batch_size": 4},
+    "pearl": {
+        "initial_episodes": 0,
+        "tasks_per_iteration": 1,
+        "train_steps_per_iteration": 50,
+        "batch_size": 8,
+        "context_batch_size": 8,
+        "task_batch_size": 4,
+    },
     "td3": {"learning_starts": 200, "batch_size": 32},
     "ppo_lstm": {"n_envs": 1, "n_steps": 200, "batch_size": 200},
 }
@@ -54,6 +61,9 @@ SMOKE_POLICY = {
     "td3": "dict(net_arch=[32, 32])",
     "ppo_lstm": "dict(net_arch=[32], lstm_hidden_size=16)",
 }
+#: PEARL below the paper's budget: initial episodes per training task (the reference's 2000 steps on each of the 100
+#: Cheetah-Vel tasks are 200k steps, which a 100k-step run would spend without training).
+PEARL_SHORT_INITIAL_EPISODES = 1
 N_EPISODES = 3
 #: Of them, how many only explore before the posterior is first inferred (see ``evaluate_adaptation``).
 EXPLORATION_EPISODES = 0
@@ -128,6 +138,8 @@ def run_hyperparameters(spec: RunSpec, work_dir: Path, steps: int | None = None)
     entry.update(flags)
     steps = steps or BUDGET_STEPS[spec.budget][spec.env] or int(float(entry["n_timesteps"]))
     entry["n_timesteps"] = steps
+    if zoo_algo == "pearl" and spec.budget != "paper":
+        entry["initial_episodes"] = PEARL_SHORT_INITIAL_EPISODES
     if spec.budget == "smoke":
         entry.update(SMOKE_OVERRIDES[zoo_algo])
         entry["policy_kwargs"] = SMOKE_POLICY[zoo_algo]

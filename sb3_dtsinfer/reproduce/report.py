@@ -11,7 +11,14 @@ import numpy as np
 
 from sb3_dtsinfer.evaluate import NOISE_MODELS
 from sb3_dtsinfer.reproduce.execute import RunResult
-from sb3_dtsinfer.reproduce.plan import EXPERIMENTS, EXPLORATION_EPISODES, N_EPISODES, PAPER_ABLATION, PAPER_COMPARISON
+from sb3_dtsinfer.reproduce.plan import (
+    EXPERIMENTS,
+    EXPLORATION_EPISODES,
+    N_EPISODES,
+    PAPER_ABLATION,
+    PAPER_COMPARISON,
+    PEARL_SHORT_INITIAL_EPISODES,
+)
 
 
 def write_results_csv(results: Sequence[RunResult], path: Path) -> Path:
@@ -257,7 +264,9 @@ def write_report(results: Sequence[RunResult], experiments: Sequence[str], out: 
         f"Evaluation protocol: {N_EPISODES} episodes on each held-out (meta-test) task, one after another from the "
         f"prior, the posterior re-inferred after each episode; the first {EXPLORATION_EPISODES} only explore "
         "(`exploration_episodes`; PEARL's reference explores 2 and reports the next one). The paper's Table I "
-        "reports training-task returns; every return here is a held-out task's.",
+        "reports training-task returns; every return here is a held-out task's. PEARL runs the reference's "
+        "collection schedule; below the paper budget its initial data is "
+        f"{PEARL_SHORT_INITIAL_EPISODES} episode per training task instead of the reference's 2000 steps.",
         "",
     ]
     for experiment in experiments:

@@ -11,6 +11,7 @@ import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_dtsinfer import DTSInfer, MetaEvalCallback, evaluate_adaptation
+from sb3_dtsinfer.common.env_utils import as_vec_env
 from sb3_dtsinfer.common.task_encoder import context_rows
 
 POINT = "MultiTaskPointNav-v0"
@@ -114,13 +115,26 @@ def test_same_seed_same_evaluation_curve(tiny_kwargs) -> None:
     np.testing.assert_array_equal(curves[0], curves[1])
 
 
-def test_exploration_episodes_act_on_one_prior_sample(tiny_kwargs) -> None:
-    model = DTSInfer(POINT, **tiny_kwargs())
+@pytest.mark.parametrize("context_update", ["episode", "step"])
+def test_exploration_episodes_act_on_fresh_prior_samples(tiny_kwargs, context_update: str) -> None:
+    """As the reference's sampler, each exploring episode draws its own prior sample and keeps it to its end."""
+    model = DTSInfer(POINT, **tiny_kwargs(context_update=context_update))
     model.learn(300)
     env = gym.make(POINT)
     tasks = env.unwrapped.test_tasks[:3]
+    latents: list[th.Tensor] = []
+    refresh = model.refresh_acting_latent
+
+    def recording_refresh() -> None:
+        refresh()
+        latents.append(model.policy.task_latent.clone())
+
+    model.refresh_acting_latent = recording_refresh
+    model.run_adaptation_episodes(as_vec_env(env), tasks[:1], 2, True, True, exploration_episodes=2)
+    assert len(latents) == 2, "exploring episodes refresh only when they start"
+    assert not th.equal(latents[0], latents[1]), "a fresh prior sample per exploring episode"
+    model.refresh_acting_latent = refresh
     result = evaluate_adaptation(model, env, n_episodes=3, tasks=tasks, exploration_episodes=2)
-    np.testing.assert_array_equal(result.returns[:, 0], result.returns[:, 1], err_msg="the same z from the same start")
     assert result.exploration_episodes == 2 and result.adapted_mean == pytest.approx(result.returns[:, 2].mean())
     with pytest.raises(ValueError, match="exploration_episodes"):
         evaluate_adaptation(model, env, n_episodes=2, tasks=tasks, exploration_episodes=2)

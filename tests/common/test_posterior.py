@@ -84,3 +84,27 @@ def test_moves_to_a_device_and_rejects_unknown_update_modes() -> None:
     assert posterior.device.type == "meta" and posterior.noise.device.type == "meta"
     with pytest.raises(ValueError, match="context_update"):
         TaskPosterior(1, 2, "sometimes")
+
+
+def test_a_step_mode_episode_on_the_prior_keeps_its_prior_sample() -> None:
+    posterior = TaskPosterior(2, 2, context_update="step")
+    th.manual_seed(0)
+    posterior.start_episode(from_prior=np.array([True, False]))
+    prior_sample = posterior.latent()[0].clone()
+    posterior.observe(4 * th.eye(2).repeat(2, 1, 1), th.ones(2, 2))
+    latent = posterior.latent()
+    th.testing.assert_close(latent[0], prior_sample, msg="the prior episode ignores the new context")
+    gaussian = posterior.gaussian()
+    expected = gaussian.mean[1] + gaussian.scale_tril()[1] @ posterior.noise[1]
+    th.testing.assert_close(latent[1], expected, msg="the other follows the running posterior")
+
+
+def test_replace_context_sets_the_posterior_of_another_context() -> None:
+    posterior = TaskPosterior(2, 2)
+    posterior.observe(th.eye(2).repeat(2, 1, 1), th.zeros(2, 2))
+    posterior.replace_context(3 * th.eye(2)[None], th.tensor([[3.0, -3.0]]), 100, [1])
+    mean, variance = posterior.distribution()
+    th.testing.assert_close(mean[1], th.tensor([0.75, -0.75]))  # (I + 3I)^-1 (3, -3)
+    th.testing.assert_close(variance[1], th.full((2,), 0.25))
+    assert posterior.n_transitions.tolist() == [1, 100]
+    th.testing.assert_close(mean[0], th.zeros(2))

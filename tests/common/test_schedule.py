@@ -49,3 +49,39 @@ def test_same_seed_same_sequence() -> None:
     first = run_visits(TaskSchedule(10, 2, seed=np.random.SeedSequence(3)), 2, 20)
     second = run_visits(TaskSchedule(10, 2, seed=np.random.SeedSequence(3)), 2, 20)
     np.testing.assert_array_equal(np.stack(first), np.stack(second))
+
+
+def run_sweep_visits(schedule: TaskSchedule, n_envs: int, n_visits: int) -> list[tuple[int, int, bool]]:
+    """``(task, episodes, in_sweep)`` of the first ``n_visits`` visits, the envs taking turns episode by episode."""
+    schedule.start(n_envs)
+    visits: list[tuple[int, int, bool]] = []
+    episodes = np.zeros(n_envs, dtype=np.int64)
+    while len(visits) < n_visits:
+        for env_index in range(n_envs):
+            task, sweeping = int(schedule.task_ids[env_index]), bool(schedule.in_sweep[env_index])
+            if schedule.in_last_episode(env_index):
+                schedule.draw_next_task(env_index)
+            episodes[env_index] += 1
+            if schedule.end_episode(env_index):
+                visits.append((task, int(episodes[env_index]), sweeping))
+                episodes[env_index] = 0
+    return visits[:n_visits]
+
+
+def test_the_initial_sweep_visits_every_task_once_before_the_regular_visits() -> None:
+    schedule = TaskSchedule(n_tasks=5, episodes_per_task=2, seed=0, initial_episodes=3)
+    visits = run_sweep_visits(schedule, n_envs=2, n_visits=12)
+    sweep = [visit for visit in visits if visit[2]]
+    regular = [visit for visit in visits if not visit[2]]
+    assert sorted(task for task, _, _ in sweep) == [0, 1, 2, 3, 4], "each task once"
+    assert all(episodes == 3 and sweeping for _, episodes, sweeping in sweep)
+    assert all(episodes == 2 and not sweeping for _, episodes, sweeping in regular)
+    schedule.start(2)
+    assert not schedule.in_sweep.any(), "a second start() does not sweep again"
+
+
+def test_without_initial_episodes_the_schedule_draws_as_before() -> None:
+    """The sweep's state leaves the schedule's random stream alone (the stream of every earlier measurement)."""
+    with_sweep_field = run_visits(TaskSchedule(10, 2, seed=4, initial_episodes=0), 2, 10)
+    generator = np.random.default_rng(4)
+    assert with_sweep_field[0].tolist() == generator.choice(10, size=2, replace=False).tolist()

@@ -21,21 +21,187 @@ POINT = "MultiTaskPointNav-v0"
 
 
 def test_defaults_follow_the_pearl_reference() -> None:
-    model = PEARL(POINT, learning_starts=100)
+    model = PEARL(POINT)
     assert (model.kl_weight, model.reward_scale, model.learning_rate, model.batch_size) == (0.1, 5.0, 3e-4, 256)
-    assert (model.task_batch_size, model.context_batch_size, model.episodes_per_task) == (16, 100, 5)
+    assert (model.task_batch_size, model.context_batch_size, model.schedule) == (16, 100, "reference")
     assert model.policy.task_latent_dim == 5 and model.policy.task_encoder_arch == [200, 200, 200]
     assert model.policy.net_arch == [300, 300, 300] and float(model.ent_coef) == 1.0
     assert not hasattr(model, "meta_parameters"), "PEARL has no meta-parameter blending"
+    # point-robot's counts (200 steps = one of our PointNav episodes): 1 initial, 1 prior, 1 extra episode
+    assert (model.initial_episodes, model.prior_episodes, model.posterior_episodes, model.extra_rl_episodes) == (
+        1,
+        1,
+        0,
+        1,
+    )
+    assert (model.learning_starts, model.gradient_steps, model.train_freq.frequency) == (80 * 200, 1000, 5 * 2)
+
+
+def test_cheetah_vel_gets_the_reference_cheetah_vel_schedule() -> None:
+    model = PEARL("MultiTaskCheetahVel-v0", policy_kwargs={"net_arch": [8], "task_encoder_arch": [8]})
+    assert (model.initial_episodes, model.prior_episodes, model.extra_rl_episodes) == (10, 2, 3)
+    assert model.learning_starts == 100 * 2000, "2000 initial steps on each of the 100 training tasks"
+    assert (model.gradient_steps, model.train_freq.frequency, model.train_freq.unit.value) == (2000, 25, "episode")
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"learning_starts": 10}, "learning_starts belong to schedule='interleaved'"),
+        ({"gradient_steps": 2, "train_freq": 4}, "gradient_steps, train_freq belong"),
+        ({"schedule": "interleaved", "tasks_per_iteration": 3}, "tasks_per_iteration belong to schedule='reference'"),
+        ({"schedule": "bogus"}, "schedule must be one of"),
+        ({"initial_episodes": -1}, ">= 0"),
+        ({"tasks_per_iteration": 0}, "tasks_per_iteration must be >= 1"),
+    ],
+)
+def test_schedule_arguments(kwargs: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        PEARL(POINT, **kwargs)
+
+
+def small_reference_pearl(tiny_pearl_kwargs, **overrides: object) -> PEARL:
+    """The reference schedule on 3 PointNav training tasks: 1 initial episode each, then iterations of 2 visits (1
+    prior + 1 extra RL episode each) and 7 gradient steps."""
+    kwargs = tiny_pearl_kwargs(schedule="reference", initial_episodes=1, tasks_per_iteration=2)
+    del kwargs["learning_starts"]
+    kwargs.update(train_steps_per_iteration=7, **overrides)
+    return PEARL("MlpPolicy", gym.make(POINT, n_train_tasks=3), **kwargs)
+
+
+class RecordRollouts(BaseCallback):
+    """``(num_timesteps, gradient steps so far)`` at every rollout's end, before SB3 trains on it."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.rollouts: list[tuple[int, int]] = []
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self.rollouts.append((self.model.num_timesteps, self.model._n_updates))
+
+
+def test_the_reference_schedule_collects_initial_data_then_iterates(tiny_pearl_kwargs) -> None:
+    model = small_reference_pearl(tiny_pearl_kwargs)
+    assert model.learning_starts == 3 * 200
+    recorder = RecordRollouts()
+    model.learn(600 + 2 * 800, callback=recorder)
+    assert recorder.rollouts == [(600, 0), (1400, 0), (2200, 7)], "initial data, then collect-then-train"
+    assert model._n_updates == 14
+    assert model.replay_buffer.transitions.sizes.sum() == 2200
+    assert model.replay_buffer.context.sizes.max() == 200, "an encoder buffer holds one visit's prior episode"
+    assert model.task_schedule.sweep_queue == [] and not model.task_schedule.in_sweep.any()
+
+
+def test_initial_episodes_visit_every_task_on_prior_samples(tiny_pearl_kwargs) -> None:
+    model = small_reference_pearl(tiny_pearl_kwargs)
+    prior_scales: list[float] = []
+
+    class RecordActingScale(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.n_calls % 200 == 1:
+                prior_scales.append(float(self.model.task_posterior.episode_scale.diagonal(dim1=1, dim2=2).mean()))
+            return True
+
+    model.learn(600, callback=RecordActingScale())
+    np.testing.assert_array_equal(model.replay_buffer.transitions.sizes, [200, 200, 200])
+    next_visit = int(model.task_schedule.task_ids[0])  # its encoder buffer is emptied for the visit about to start
+    assert np.delete(model.replay_buffer.context.sizes, next_visit).tolist() == [200, 200]
+    assert prior_scales == [1.0, 1.0, 1.0] and model._n_updates == 0
+    np.testing.assert_array_equal(model.visit_phase(np.arange(2), np.array([True, True])), [[True] * 2, [True] * 2])
+
+
+def test_reference_visits_start_each_phase_on_the_prior_then_act_on_sampled_contexts(tiny_pearl_kwargs) -> None:
+    """Visits of 2 prior, 1 posterior and 2 extra RL episodes: prior, prior | prior | prior, sampled context."""
+    model = small_reference_pearl(tiny_pearl_kwargs, prior_episodes=2, posterior_episodes=1, extra_rl_episodes=2)
+    acts_on_prior, collects = model.visit_phase(np.arange(5))
+    np.testing.assert_array_equal(acts_on_prior, [True, True, True, True, False])
+    np.testing.assert_array_equal(collects, [True, True, True, False, False])
+    model.learn(600)
+    task = int(np.flatnonzero(model.replay_buffer.context.sizes)[0])  # a task with initial context
+    model.task_schedule.task_ids = np.array([task])
+    model.reset_posterior()
+    model.start_training_episodes(np.array([0]), np.array([False]))
+    assert model.task_posterior.n_transitions.item() == model.context_batch_size, "a context batch of B_C"
+    sampled_mean = model.posterior_means()
+    model.start_training_episodes(np.array([0]), np.array([False]))
+    assert not np.allclose(model.posterior_means(), sampled_mean), "a fresh context sample per episode"
+    model.replay_buffer.clear_context([task])
+    model.reset_posterior()
+    model.start_training_episodes(np.array([0]), np.array([False]))
+    assert model.task_posterior.n_transitions.item() == 0, "no context yet: the posterior stays"
+
+
+def test_save_load_mid_iteration_continues_the_schedule(tmp_path: Path, tiny_pearl_kwargs) -> None:
+    model = small_reference_pearl(tiny_pearl_kwargs)
+
+    class StopAt1000(BaseCallback):
+        def _on_step(self) -> bool:
+            return self.model.num_timesteps < 1000
+
+    model.learn(2200, callback=StopAt1000())  # the initial data and half of the first iteration's visits
+    assert (model.num_timesteps, model._n_updates) == (1000, 0)
+    model.save(tmp_path / "pearl.zip")
+    loaded = PEARL.load(tmp_path / "pearl.zip", env=gym.make(POINT, n_train_tasks=3), device="cpu")
+    assert (loaded.schedule, loaded.learning_starts, loaded.gradient_steps) == ("reference", 600, 7)
+    assert loaded.task_schedule.sweep_queue == [], "the initial episodes are not collected again"
+    loaded.learn(800, reset_num_timesteps=False)
+    assert loaded._n_updates == 7 and not loaded.task_schedule.in_sweep.any()
+
+
+def test_a_gradient_step_takes_batch_size_transitions_of_each_task(tiny_pearl_kwargs) -> None:
+    model = PEARL(POINT, **tiny_pearl_kwargs(batch_size=8, task_batch_size=4))
+    model.learn(300)
+    shapes: list[tuple[int, ...]] = []
+    sample = model.sample_meta_batch
+
+    def recording_sample(batch_size: int):
+        task_ids, per_task, batch = sample(batch_size)
+        shapes.append(tuple(batch.observations.shape))
+        return task_ids, per_task, batch
+
+    model.sample_meta_batch = recording_sample
+    model.train(1, model.batch_size)
+    assert shapes == [(4, 8, 2)], "4 tasks x 8 transitions, as the reference's 16 x 256"
+
+
+def test_the_encoder_loss_sums_the_kl_over_the_meta_batch(tiny_pearl_kwargs) -> None:
+    model = PEARL(POINT, **tiny_pearl_kwargs(kl_weight=0.25, task_batch_size=4))
+    model.learn(300)
+    kl = th.tensor([1.0, 2.0, 3.0, 4.0], requires_grad=True)
+    model.infer_batch_task_latent = lambda task_ids: (th.zeros(len(task_ids), 3), kl, th.ones(()))
+    model.critic_loss = lambda *args: th.zeros((), requires_grad=True)
+    losses: list[float] = []
+    model.step_critic_side = lambda loss: losses.append(float(loss))
+    model.train(1, model.batch_size)
+    assert losses == [pytest.approx(0.25 * 10.0)], "kl_weight x the KL summed over the 4 tasks"
+
+
+def test_the_critic_loss_is_the_sum_of_the_twin_mean_squared_errors(tiny_pearl_kwargs) -> None:
+    """With gamma = 0 and no entropy term the target is ``reward_scale * r``: the loss is ``sum_k mean((Q_k - y)^2)``
+    (the reference's ``qf_loss``, without SB3's factor 0.5)."""
+    model = PEARL(POINT, **tiny_pearl_kwargs(gamma=0.0))
+    model.learn(300)
+    _, _, batch = model.sample_meta_batch(32)
+    z_c = th.zeros(batch.observations.shape[0] * batch.observations.shape[1], 3)
+    decision = model.policy.decision_input(batch.observations.flatten(0, 1), z_c)
+    loss = model.critic_loss(batch, decision, z_c, th.zeros(()))
+    target = model.reward_scale * batch.rewards.reshape(-1, 1)
+    by_hand = sum(((q - target) ** 2).mean() for q in model.critic(decision, batch.actions.flatten(0, 1)))
+    th.testing.assert_close(loss, by_hand)
 
 
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
         ({"prior_episodes": 0, "posterior_episodes": 0}, "must collect context"),
+        ({"schedule": "interleaved", "learning_starts": 10, "initial_episodes": 1}, "initial_episodes belong"),
         ({"extra_rl_episodes": -1}, ">= 0"),
         ({"reward_scale": 0.0}, "reward_scale"),
         ({"context_batch_size": 0}, "context_batch_size"),
+        ({"batch_size": 0}, "batch_size"),
     ],
 )
 def test_invalid_arguments(kwargs: dict, message: str, tiny_pearl_kwargs) -> None:
@@ -115,9 +281,11 @@ def test_training_logs(tmp_path: Path, tiny_pearl_kwargs) -> None:
 def test_learns_on_point_nav(tiny_pearl_kwargs) -> None:
     """A short run: PEARL's training machinery improves on its untrained policy on held-out goals.
 
-    3000 steps with these small nets are seed-sensitive (over seeds 1-4 the last return was -112, -161, -19263,
-    -16442: the run-away of docs/pointnav_investigation.md section 1); seed 1 is one that learns."""
-    kwargs = tiny_pearl_kwargs(learning_starts=400, batch_size=64, policy_kwargs={"net_arch": [64, 64]}, seed=1)
+    3000 steps with these small nets are seed-sensitive (over seeds 0-3 the best of the two adapted episodes was
+    -132, -116, -136 and -271: the run-away of docs/pointnav_investigation.md section 1); seed 1 is one that learns.
+    The interleaved schedule: the reference one trains only after 80 x 200 initial steps."""
+    policy = {"net_arch": [64, 64], "task_encoder_arch": [32], "task_latent_dim": 3}
+    kwargs = tiny_pearl_kwargs(learning_starts=400, batch_size=16, policy_kwargs=policy, seed=1)
     model = PEARL(POINT, **kwargs)
     env = gym.make(POINT)
     tasks = env.unwrapped.test_tasks[:8]

@@ -1,0 +1,133 @@
+"""PEARL with the reference's defaults against the settings before the PEARL-reference issue, on held-out tasks.
+
+Usage: ``python benchmarks/pearl_reference.py VARIANT SEED [--env ENV] [--steps 100000] [--initial-episodes N]``;
+``python benchmarks/pearl_reference.py --table [--out DIR]`` prints the markdown table of every result in ``DIR``.
+
+Variants (``sb3_dtsinfer.PEARL``, one torch thread; on PointNav the nets of the Zoo entry, 128-128 and an encoder of
+128-128, elsewhere PEARL's 3 x 300):
+
+- ``reference``: the defaults (the reference's schedule and step counts of the env family, 256 transitions per task
+  x 16 tasks, KL summed over the meta-batch, critic loss without 0.5) and, on PointNav, point-robot's context batch
+  of 64;
+- ``before``: the settings before the issue, through today's options: the interleaved schedule (one gradient step
+  per env step after a 10k-step random warm-up), 16 transitions per task (256 per gradient step), visits of 2 prior
+  and 3 extra RL episodes, context batch 100, and ``kl_weight=0.0125``: the old loss ``0.5 * critic + 0.1 *
+  mean_KL`` is half of ``critic + 0.0125 * sum_KL`` over 16 tasks, and Adam does not see a constant factor.
+
+Each run trains ``--steps`` steps and writes ``<out>/<env>_<variant>_seed<k>.json``: training time and gradient
+steps, the adaptation curve on the held-out tasks (5 episodes from the prior, posterior sampling, deterministic
+actions; PointNav: the 20 goals of the DTSInfer fidelity runs) and the reference's protocol (2 exploration
+trajectories on prior samples, the 3rd reported).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+from sb3_dtsinfer import PEARL
+from sb3_dtsinfer.common.evaluation import evaluate_adaptation
+
+POINT = "MultiTaskPointNav-v0"
+VARIANTS: dict[str, dict[str, Any]] = {
+    "reference": {},
+    "before": {
+        "schedule": "interleaved",
+        "batch_size": 16,
+        "kl_weight": 0.0125,
+        "prior_episodes": 2,
+        "extra_rl_episodes": 3,
+        "context_batch_size": 100,
+    },
+}
+#: Held-out tasks evaluated per env (PointNav: all 20).
+N_TASKS = {POINT: 20}
+
+
+def variant_kwargs(variant: str, env_id: str, initial_episodes: int | None) -> dict[str, Any]:
+    kwargs = dict(VARIANTS[variant])
+    if env_id == POINT:
+        kwargs["policy_kwargs"] = {"net_arch": [128, 128], "task_encoder_arch": [128, 128]}
+        kwargs.setdefault("context_batch_size", 64)
+    if initial_episodes is not None and kwargs.get("schedule", "reference") == "reference":
+        kwargs["initial_episodes"] = initial_episodes
+    return kwargs
+
+
+def markdown_table(folder: Path) -> str:
+    """One row per env and variant: mean (and per-seed) returns by episode, the reference protocol, time."""
+    runs: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for path in sorted(folder.glob("*_seed*.json")):
+        record = json.loads(path.read_text())
+        runs.setdefault((record["env"], record["variant"]), []).append(record)
+    lines = [
+        "| env | variant | seeds | return by episode 1-5 (mean over seeds) | per seed, episodes 2 / 3 | "
+        "reference protocol (3rd episode after 2 on the prior) | train time per run (s) | gradient steps |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for (env_id, variant), records in runs.items():
+        curve = np.mean([record["returns_by_episode"] for record in records], axis=0)
+        per_seed = "; ".join(f"{r['returns_by_episode'][1]:.0f} / {r['returns_by_episode'][2]:.0f}" for r in records)
+        protocol = ", ".join(f"{r['reference_protocol_adapted']:.1f}" for r in records)
+        seconds = ", ".join(f"{r['train_seconds']:.0f}" for r in records)
+        seeds = ",".join(str(r["seed"]) for r in records)
+        lines.append(
+            f"| {env_id} | {variant} | {seeds} | {', '.join(f'{v:.1f}' for v in curve)} | {per_seed} | {protocol} | "
+            f"{seconds} | {records[0]['gradient_steps']} |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("variant", nargs="?", choices=sorted(VARIANTS))
+    parser.add_argument("seed", nargs="?", type=int)
+    parser.add_argument("--env", default=POINT)
+    parser.add_argument("--steps", type=int, default=100_000)
+    parser.add_argument("--initial-episodes", type=int, help="reference schedule: initial episodes per task")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/pearl_reference"))
+    parser.add_argument("--table", action="store_true", help="print the table of the results in --out, run nothing")
+    args = parser.parse_args()
+    if args.table:
+        print(markdown_table(args.out))
+        return
+    if args.variant is None or args.seed is None:
+        parser.error("VARIANT and SEED are required (or --table)")
+    th.set_num_threads(1)
+    args.out.mkdir(parents=True, exist_ok=True)
+    kwargs = variant_kwargs(args.variant, args.env, args.initial_episodes)
+    model = PEARL("MlpPolicy", gym.make(args.env), seed=args.seed, **kwargs)
+    start = time.perf_counter()
+    model.learn(args.steps)
+    seconds = time.perf_counter() - start
+    eval_env = gym.make(args.env)
+    tasks = eval_env.unwrapped.test_tasks[: N_TASKS.get(args.env, 10)]
+    result = evaluate_adaptation(model, eval_env, n_episodes=5, tasks=tasks)
+    protocol = evaluate_adaptation(model, eval_env, n_episodes=3, tasks=tasks, exploration_episodes=2)
+    record: dict[str, Any] = {
+        "env": args.env,
+        "variant": args.variant,
+        "seed": args.seed,
+        "steps": args.steps,
+        "kwargs": {key: value for key, value in kwargs.items() if key != "policy_kwargs"},
+        "policy_kwargs": kwargs.get("policy_kwargs", {}),
+        "train_seconds": round(seconds, 1),
+        "gradient_steps": int(model._n_updates),
+        "returns_by_episode": result.mean.round(2).tolist(),
+        "per_task_returns": result.returns.round(2).tolist(),
+        "reference_protocol_adapted": round(protocol.adapted_mean, 2),
+    }
+    name = f"{args.env.removeprefix('MultiTask').removesuffix('-v0').lower()}_{args.variant}_seed{args.seed}"
+    (args.out / f"{name}.json").write_text(json.dumps(record, indent=1))
+    print(json.dumps({key: value for key, value in record.items() if key != "per_task_returns"}))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,78 @@
+"""PEARL's training speed under the reference schedule and under the interleaved one (the settings before).
+
+Usage: ``python benchmarks/pearl_speed.py [--env MultiTaskCheetahVel-v0] [--threads 2] [--grad-steps 30]
+[--out benchmarks/results/pearl_speed.json]``
+
+A full reference iteration on Cheetah-Vel is 5000 env steps and 2000 gradient steps of 16 x 256 transitions (minutes
+on this machine), so the benchmark times the pieces and projects the schedule from them:
+
+- collection: env steps/s of the policy acting (no training), timed over one episode per training task (the
+  reference's initial data, shortened);
+- one gradient step (median of ``--grad-steps`` after 3 untimed ones) with the reference's meta-batch (16 tasks x 256
+  transitions, one batched product) and with the one before the issue (16 x 16);
+- projected env-steps/s: reference ``E / (E / collect + G * step)`` with ``E`` env steps and ``G`` gradient steps per
+  iteration (its initial data collects at the collection rate); interleaved ``1 / (1 / collect + step)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+import torch as th
+
+from sb3_dtsinfer import PEARL
+
+
+def median_step_seconds(model: PEARL, per_task: int, n_steps: int) -> float:
+    """Median wall time of one gradient step with ``per_task`` transitions per task."""
+    model.train(3, per_task)
+    times = []
+    for _ in range(n_steps):
+        start = time.perf_counter()
+        model.train(1, per_task)
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="MultiTaskCheetahVel-v0")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--grad-steps", type=int, default=30)
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/pearl_speed.json"))
+    args = parser.parse_args()
+    th.set_num_threads(args.threads)
+    model = PEARL(args.env, initial_episodes=1, seed=0, device="cpu")
+    start = time.perf_counter()
+    model.learn(model.learning_starts)  # one episode per training task: collection only
+    collect_rate = model.learning_starts / (time.perf_counter() - start)
+    reference_step = median_step_seconds(model, model.batch_size, args.grad_steps)
+    before_step = median_step_seconds(model, model.batch_size // model.task_batch_size, args.grad_steps)
+    iteration_steps = model.tasks_per_iteration * model.episodes_per_task * model.episode_length
+    iteration_seconds = iteration_steps / collect_rate + model.train_steps_per_iteration * reference_step
+    record = {
+        "env": args.env,
+        "torch_threads": args.threads,
+        "machine": platform.processor() or platform.machine(),
+        "collection_env_steps_per_s": round(collect_rate, 1),
+        "reference_gradient_step_s": round(reference_step, 4),
+        "reference_batch": f"{model.task_batch_size} tasks x {model.batch_size}",
+        "before_gradient_step_s": round(before_step, 4),
+        "before_batch": f"{model.task_batch_size} tasks x {model.batch_size // model.task_batch_size}",
+        "reference_iteration": f"{iteration_steps} env steps + {model.train_steps_per_iteration} gradient steps",
+        "reference_projected_env_steps_per_s": round(iteration_steps / iteration_seconds, 2),
+        "reference_initial_data_env_steps_per_s": round(collect_rate, 1),
+        "interleaved_projected_env_steps_per_s": round(1 / (1 / collect_rate + before_step), 2),
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(record, indent=1))
+    print(json.dumps(record, indent=1))
+
+
+if __name__ == "__main__":
+    main()
