@@ -102,11 +102,14 @@ class MultiTaskMixin:
         """Check that ``task`` has exactly this family's keys and return a normalised copy.
 
         :param task: the task dict to check
-        :return: a copy with float / tuple values
+        :return: a copy with float / tuple values (``ValueError`` for NaN or inf)
         """
         if not isinstance(task, dict) or set(task) != set(self.task_keys):
             raise ValueError(f"A task of {type(self).__name__} is a dict with keys {self.task_keys}, got {task!r}")
-        return self._normalise_task(task)
+        normalised = self._normalise_task(task)
+        if not np.isfinite(self.task_to_array(normalised)).all():
+            raise ValueError(f"A task's values must be finite, got {task!r}")
+        return normalised
 
     def _normalise_task(self, task: Task) -> Task:
         """Hook for families whose task values need checking or conversion."""

@@ -15,7 +15,7 @@ import numpy as np
 from gymnasium import spaces
 
 
-class _ObservationCorruption(gym.ObservationWrapper):
+class _ObservationCorruption(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     """Shared machinery: a private seeded generator and the slice of the observation that may be corrupted."""
 
     def __init__(self, env: gym.Env) -> None:
@@ -59,6 +59,7 @@ class GaussianObservationNoise(_ObservationCorruption):
     """
 
     def __init__(self, env: gym.Env, std: float) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, std=std)  # env.spec records the wrapper and its arguments
         super().__init__(env)
         self.std = _check_std(std)
 
@@ -82,6 +83,7 @@ class RandomStrideObservationNoise(_ObservationCorruption):
     def __init__(
         self, env: gym.Env, std: float, stride_range: tuple[int, int] = (5, 20), burst_length: int = 1
     ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, std=std, stride_range=stride_range, burst_length=burst_length)
         super().__init__(env)
         self.std = _check_std(std)
         low, high = (int(v) for v in stride_range)
@@ -119,6 +121,7 @@ class ObservationDropout(_ObservationCorruption):
     """
 
     def __init__(self, env: gym.Env, p: float) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, p=p)
         super().__init__(env)
         p = float(p)
         if not 0.0 <= p <= 1.0:
@@ -134,7 +137,7 @@ def _pinned_task(env: gym.Env, task: dict[str, Any] | None) -> dict[str, Any] | 
     return None if task is None else env.unwrapped.validate_task(task)
 
 
-class RandomTrainTask(gym.Wrapper):
+class RandomTrainTask(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Every episode on a training task drawn uniformly at random, for algorithms without a task schedule.
 
     Plain SB3 algorithms (the TD3 baseline) train across the task distribution with it, e.g. as a Zoo
@@ -145,6 +148,7 @@ class RandomTrainTask(gym.Wrapper):
     """
 
     def __init__(self, env: gym.Env) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self)
         super().__init__(env)
         if not hasattr(env.unwrapped, "train_tasks"):
             raise ValueError(f"{type(self).__name__} needs a multi-task env with train_tasks, got {env.unwrapped}")
@@ -188,6 +192,7 @@ class RL2Wrapper(RandomTrainTask):
     """
 
     def __init__(self, env: gym.Env, trial_episodes: int = 3) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, trial_episodes=trial_episodes)  # before RandomTrainTask's
         super().__init__(env)
         obs_space, action_space = env.observation_space, env.action_space
         flat_box = isinstance(obs_space, spaces.Box) and len(obs_space.shape) == 1

@@ -98,6 +98,8 @@ def parse_own_flags(argv: Sequence[str]) -> tuple[argparse.Namespace, list[str]]
     own, rest = parser.parse_known_args(list(argv))
     if own.adapt_episodes < 0:
         raise SystemExit(f"--adapt-episodes must be >= 0, got {own.adapt_episodes}")
+    if own.test_task < -1:
+        raise SystemExit(f"--test-task must be a test task index or -1 (the env's own task), got {own.test_task}")
     if own.algo is not None:
         rest = ["--algo", own.algo, *rest]
     return own, rest

@@ -23,6 +23,7 @@ from rich.console import Console
 from rich.table import Table
 from stable_baselines3.common.utils import set_random_seed
 
+from sb3_dtsinfer.common.env_utils import first_tasks, model_zip, positive_int
 from sb3_dtsinfer.common.evaluation import AdaptationResult, evaluate_adaptation
 from sb3_dtsinfer.envs import GaussianObservationNoise, ObservationDropout, RandomStrideObservationNoise
 from sb3_dtsinfer.registry import ALGORITHMS
@@ -78,7 +79,7 @@ def evaluate_under_noise(
         if env_wrapper is not None:
             env = env_wrapper(env)
         env.reset(seed=seed)
-        tasks = env.unwrapped.test_tasks[:n_tasks]
+        tasks = first_tasks(env.unwrapped.test_tasks, n_tasks)
         results[noise] = evaluate_adaptation(
             model, env, n_episodes=n_episodes, tasks=tasks, exploration_episodes=exploration_episodes
         )
@@ -122,11 +123,11 @@ def write_results(results: dict[str, AdaptationResult], out: Path, metadata: dic
 
 def main(argv: list[str] | None = None) -> dict[str, AdaptationResult]:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--model", required=True, type=Path, help="a saved model zip")
+    parser.add_argument("--model", required=True, type=model_zip, help="a saved model zip")
     parser.add_argument("--env", required=True, help="a multi-task env id, e.g. MultiTaskPointNav-v0")
     parser.add_argument("--algo", default="dtsinfer", choices=sorted(ALGORITHMS))
-    parser.add_argument("--n-episodes", type=int, default=3, help="adaptation episodes per task")
-    parser.add_argument("--n-tasks", type=int, default=None, help="the first N test tasks (default: all)")
+    parser.add_argument("--n-episodes", type=positive_int, default=3, help="adaptation episodes per task")
+    parser.add_argument("--n-tasks", type=positive_int, default=None, help="the first N test tasks (default: all)")
     parser.add_argument(
         "--exploration-episodes", type=int, default=0, help="episodes that only explore (PEARL's protocol: 2)"
     )
@@ -137,8 +138,6 @@ def main(argv: list[str] | None = None) -> dict[str, AdaptationResult]:
     parser.add_argument("--device", default="auto")
     parser.add_argument("--out", type=Path, default=None, help="write JSON here and a CSV beside it")
     args = parser.parse_args(argv)
-    if not args.model.exists() and not args.model.with_suffix(".zip").exists():
-        parser.error(f"no model at {args.model}")
     set_random_seed(args.seed)  # the posterior-sampling noise and the noise models: reproducible runs
     model = ALGORITHMS[args.algo].load(args.model, device=args.device)
     noises = list(NOISE_MODELS) if args.noise == "all" else [args.noise]

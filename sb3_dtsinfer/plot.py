@@ -18,6 +18,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from sb3_dtsinfer.common.env_utils import first_tasks, model_zip, positive_int
 from sb3_dtsinfer.plots import navigation_paths, plot_adaptation, plot_learning_curves, plot_trajectories
 from sb3_dtsinfer.registry import ALGORITHMS
 
@@ -50,10 +51,10 @@ def main(argv: list[str] | None = None) -> Path:
     learning.add_argument("--run", type=parse_run, action="append", required=True, help="LABEL=SRC[,SRC...]")
     learning.add_argument("--smooth", type=int, default=1, help="moving-average window")
     trajectories = commands.add_parser("trajectories", help="2-D navigation paths after adapting")
-    trajectories.add_argument("--model", type=Path, required=True)
+    trajectories.add_argument("--model", type=model_zip, required=True)
     trajectories.add_argument("--env", default="MultiTaskPointNav-v0")
     trajectories.add_argument("--algo", default="dtsinfer", choices=sorted(ALGORITHMS))
-    trajectories.add_argument("--n-tasks", type=int, default=6)
+    trajectories.add_argument("--n-tasks", type=positive_int, default=6)
     trajectories.add_argument("--adapt-episodes", type=int, default=2)
     trajectories.add_argument("--seed", type=int, default=0)
     for command in (adaptation, learning, trajectories):
@@ -73,7 +74,7 @@ def main(argv: list[str] | None = None) -> Path:
         model = ALGORITHMS[args.algo].load(args.model, device="cpu")
         env = gym.make(args.env)
         env.reset(seed=args.seed)
-        tasks = env.unwrapped.test_tasks[: args.n_tasks]
+        tasks = first_tasks(env.unwrapped.test_tasks, args.n_tasks)
         paths = navigation_paths(model, env, tasks, args.adapt_episodes)
         written = plot_trajectories(paths, [task["goal"] for task in tasks], args.out)
     print(f"wrote {written}")

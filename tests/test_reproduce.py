@@ -89,6 +89,18 @@ def test_a_finished_run_is_not_run_again(smoke, tmp_path, capsys) -> None:
     assert result_json.stat().st_mtime_ns == stamp and again == smoke[1]
 
 
+def test_a_truncated_result_is_reported_and_run_again(smoke, tmp_path, capsys) -> None:
+    out = _copy(smoke, tmp_path)
+    result_json = out / "runs" / "td3" / POINT / "seed0" / "result.json"
+    result_json.write_text('{"spec": {"algo"')  # a write cut short
+    capsys.readouterr()
+    results = main([*SMOKE, "--out", str(out)])
+    output = capsys.readouterr().out
+    assert "is unreadable" in output and "1 of 2 runs already finished; running 1" in output
+    assert json.loads(result_json.read_text())["steps"] == 1200 and len(results) == 2
+    assert not list(out.rglob("*.partial")), "results are written whole, then renamed"
+
+
 def test_runs_on_a_local_ray_instance(smoke, tmp_path, capsys) -> None:
     pytest.importorskip("ray")
     out = _copy(smoke, tmp_path)

@@ -19,6 +19,8 @@ shared state lives in; splitting it would bring back mixins that a subclass must
 from __future__ import annotations
 
 import copy
+import io
+import pathlib
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any, TypeVar
@@ -29,11 +31,13 @@ import torch as th
 from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
 from stable_baselines3.common.logger import configure
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_dtsinfer.common.adaptation import run_posterior_episodes
 from sb3_dtsinfer.common.buffers import MultiTaskReplayBuffer, TaskBatch
+from sb3_dtsinfer.common.checks import check_finite, check_non_negative
 from sb3_dtsinfer.common.env_utils import as_vec_env, check_flat_box, episode_length_of, train_tasks_of
 from sb3_dtsinfer.common.posterior import CONTEXT_UPDATES, TaskPosterior
 from sb3_dtsinfer.common.schedule import MetaTaskCallback, TaskSchedule
@@ -85,6 +89,15 @@ def check_meta_arguments(
         raise ValueError(f"batch_size ({batch_size}) must be >= task_batch_size ({task_batch_size})")
 
 
+def policy_and_env(policy: Any, env: Any, policy_aliases: dict[str, Any]) -> tuple[Any, Any]:
+    """``Algo("EnvId-v0")`` and ``Algo(env)`` mean ``Algo("MlpPolicy", env)``."""
+    if env is None and (
+        (isinstance(policy, str) and policy not in policy_aliases) or isinstance(policy, gym.Env | VecEnv)
+    ):
+        return "MlpPolicy", policy
+    return policy, env
+
+
 class MetaRLAlgorithm:
     """Shared meta-RL machinery of an SB3 off-policy algorithm (see the module docstring).
 
@@ -134,8 +147,7 @@ class MetaRLAlgorithm:
         _init_setup_model: bool = True,
         **algorithm_kwargs: Any,
     ) -> None:
-        if env is None and isinstance(policy, str) and policy not in self.policy_aliases:
-            policy, env = "MlpPolicy", policy  # Algo("MultiTaskCheetahVel-v0")
+        policy, env = policy_and_env(policy, env, self.policy_aliases)
         name = type(self).__name__
         if replay_buffer_class not in (None, MultiTaskReplayBuffer):
             raise ValueError(f"{name} needs MultiTaskReplayBuffer (per-task buffers), got {replay_buffer_class}")
@@ -166,11 +178,46 @@ class MetaRLAlgorithm:
         self.context_capacity = int(context_capacity or self.episodes_per_task * self.episode_length)
         #: training tasks (``None``: a single-task env without the task API)
         self.train_tasks: list[Task] | None = train_tasks_of(self.env, require=require_tasks)
+        self._check_buffer_size()
         if _init_setup_model:
             self._setup_model()
 
     # ----- set-up --------------------------------------------------------------------------------------------------
+    def _check_arguments(self) -> None:
+        """The constructor's checks on the current attributes: ``_setup_model`` runs them, so that ``load(...,
+        **overrides)`` (and the Zoo's ``-i``) cannot set values the constructor refuses."""
+        check_meta_arguments(
+            self.episodes_per_task,
+            self.context_update,
+            self.task_batch_size,
+            self.context_batch_size,
+            self.context_capacity,
+            self.batch_size * (self.task_batch_size if self.batch_size_per_task else 1),  # type: ignore[attr-defined]
+            self.context_sampling,
+            self.inner_loop,
+        )
+        for name in ("tau", "gamma"):
+            value = check_finite(name, getattr(self, name))
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name} must lie in [0, 1], got {value}")
+        if not callable(self.learning_rate):  # type: ignore[attr-defined]
+            check_non_negative("learning_rate", self.learning_rate)  # type: ignore[attr-defined] (0: the Zoo's enjoy)
+
+    def _check_buffer_size(self) -> None:
+        """``ValueError`` unless every task's share of ``buffer_size`` holds one task's share of a batch (checked by
+        the constructor and ``learn()``: a model loaded only to act may have a tiny buffer)."""
+        n_tasks = len(self.train_tasks) if self.train_tasks else 1
+        batch_size = self.batch_size  # type: ignore[attr-defined]
+        per_task_batch = batch_size if self.batch_size_per_task else max(batch_size // self.task_batch_size, 1)
+        if int(self.buffer_size) // n_tasks < per_task_batch:  # type: ignore[attr-defined]
+            raise ValueError(
+                f"buffer_size {self.buffer_size} split over {n_tasks} training tasks leaves "  # type: ignore[attr-defined]
+                f"{int(self.buffer_size) // n_tasks} transitions per task, fewer than the {per_task_batch} that a "  # type: ignore[attr-defined]
+                f"gradient step samples from each: raise buffer_size to at least {n_tasks * per_task_batch}"
+            )
+
     def _setup_model(self) -> None:
+        self._check_arguments()
         if self.train_tasks is not None:  # after load() they come back from JSON, with lists for tuples
             self.train_tasks = [canonical_task(task) for task in self.train_tasks]
         # independent streams: the buffer's is spawned from the seed; the schedule's is default_rng(seed) itself, the
@@ -206,6 +253,34 @@ class MetaRLAlgorithm:
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "task_posterior"]  # type: ignore[misc]
 
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfMetaRLAlgorithm],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: Any = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfMetaRLAlgorithm:
+        """SB3's ``load``, after checking that the zip holds a model of this algorithm (``ValueError`` naming the
+        saved policy class otherwise); ``kwargs`` pass the constructor's checks (see :meth:`_check_arguments`)."""
+        data, _, _ = load_from_zip_file(path, device="cpu", custom_objects=custom_objects)
+        expected = cls.policy_aliases["MlpPolicy"]  # type: ignore[attr-defined]
+        saved = (data or {}).get("policy_class")
+        if not (isinstance(saved, type) and issubclass(saved, expected)) or "train_tasks" not in (data or {}):
+            name = saved.__name__ if isinstance(saved, type) else repr(saved)
+            raise ValueError(
+                f"{path} was not saved by {cls.__name__}: its policy class is {name}, {cls.__name__} needs a "
+                f"{expected.__name__}; load it with the algorithm that saved it"
+            )
+        if isinstance(path, io.BufferedIOBase):
+            path.seek(0)
+        return super().load(  # type: ignore[misc]
+            path, env, device, custom_objects, print_system_info, force_reset, **kwargs
+        )
+
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, tensors = super()._get_torch_save_params()  # type: ignore[misc]
         state_dicts += [f"{name}.optimizer" for name in self._extra_optimized_modules()]
@@ -240,6 +315,7 @@ class MetaRLAlgorithm:
         defaults to the class name.
         """
         assert self.env is not None, "learn() needs an env: pass env= to the constructor or to load()"
+        self._check_buffer_size()
         self.reset_task_inference(self.env.num_envs)
         return super().learn(  # type: ignore[misc]
             total_timesteps,

@@ -19,6 +19,7 @@ from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
+from sb3_dtsinfer.common.checks import check_finite_rows
 from sb3_dtsinfer.common.env_utils import check_flat_box
 from sb3_dtsinfer.common.task_encoder import context_rows
 from sb3_dtsinfer.envs.base import Task
@@ -188,6 +189,8 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         self.context = TaskStore(n_tasks, context_capacity, obs_dim, self.action_dim)
         self.handle_timeout_termination = handle_timeout_termination
         self.rng = np.random.default_rng(seed)
+        #: ``add()`` calls so far (for the messages of the NaN guard)
+        self.n_adds = 0
 
     @property
     def n_tasks(self) -> int:
@@ -215,11 +218,17 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         """Store one transition per environment in its task's RL and context buffers (SB3's signature).
 
         A transition whose info has ``collect_context=False`` goes into the RL buffer only (PEARL's extra RL steps).
+        A NaN or inf in an observation, action or reward raises ``ValueError`` (naming the env and the field) before
+        anything is stored.
         """
         task_ids = self.task_index.indices_from_infos(infos)
         obs = obs.reshape(self.n_envs, -1)
         next_obs = next_obs.reshape(self.n_envs, -1)
         action = action.reshape(self.n_envs, self.action_dim)
+        fields = {"observation": obs, "next observation": next_obs, "action": action, "reward": reward}
+        for field, values in fields.items():
+            check_finite_rows(field, np.reshape(values, (self.n_envs, -1)), self.n_adds)
+        self.n_adds += 1
         done = np.asarray(done, dtype=np.float32)
         if self.handle_timeout_termination:
             done = done * (1.0 - np.array([info.get("TimeLimit.truncated", False) for info in infos], dtype=np.float32))

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import argparse
 from collections.abc import Sequence
+from pathlib import Path
 
 import gymnasium as gym
 from gymnasium import spaces
@@ -63,3 +65,29 @@ def episode_length_of(env: VecEnv | None) -> int | None:
     except AttributeError:
         return None
     return None if spec is None or spec.max_episode_steps is None else int(spec.max_episode_steps)
+
+
+def first_tasks(tasks: Sequence[Task], n_tasks: int | None) -> list[Task]:
+    """The first ``n_tasks`` of ``tasks`` (``None``: all); ``ValueError`` unless ``1 <= n_tasks <= len(tasks)``."""
+    if n_tasks is None:
+        return list(tasks)
+    if not 1 <= int(n_tasks) <= len(tasks):
+        raise ValueError(f"n_tasks must be in [1, {len(tasks)}] (the env's test tasks), got {n_tasks}")
+    return list(tasks[: int(n_tasks)])
+
+
+def positive_int(text: str) -> int:
+    """An ``argparse`` type: an integer >= 1."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def model_zip(text: str) -> Path:
+    """An ``argparse`` type: an existing model zip (the ``.zip`` may be left out, as SB3's ``load`` allows)."""
+    path = Path(text)
+    for candidate in (path, path.with_suffix(".zip")):
+        if candidate.is_file():
+            return candidate
+    raise argparse.ArgumentTypeError(f"no model zip file at {text}")

@@ -20,7 +20,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_dtsinfer.common.adaptation import adaptation_agent
-from sb3_dtsinfer.common.env_utils import as_vec_env
+from sb3_dtsinfer.common.env_utils import as_vec_env, first_tasks
 from sb3_dtsinfer.envs.base import Task
 
 
@@ -209,9 +209,7 @@ class MetaEvalCallback(BaseCallback):
             raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
         if not 0 <= exploration_episodes < n_episodes:
             raise ValueError(f"exploration_episodes must be in [0, n_episodes - 1], got {exploration_episodes}")
-        self.tasks = [dict(task) for task in self.eval_env.get_attr("test_tasks", indices=[0])[0][:n_tasks]]
-        if not self.tasks:
-            raise ValueError("MetaEvalCallback needs at least one test task")
+        self.tasks = [dict(task) for task in first_tasks(self.eval_env.get_attr("test_tasks", indices=[0])[0], n_tasks)]
         self.task_arrays = np.array(
             [self.eval_env.env_method("task_to_array", task, indices=[0])[0] for task in self.tasks]
         )

@@ -17,8 +17,29 @@ from torch.nn import functional as F
 
 from sb3_dtsinfer.common.base_class import MetaRLAlgorithm
 from sb3_dtsinfer.common.buffers import MultiTaskReplayBuffer
+from sb3_dtsinfer.common.checks import check_non_negative, check_positive
 from sb3_dtsinfer.dtsinfer.meta import MetaParameters, check_blend_arguments
 from sb3_dtsinfer.dtsinfer.policies import DTSInferPolicy, MlpPolicy
+
+
+def check_dtsinfer_arguments(
+    reward_scale: float,
+    kl_weight: float,
+    reward_decoder_weight: float,
+    state_kl_weight: float,
+    action_l2: float,
+    exploration_noise: float,
+) -> None:
+    """``ValueError`` for DTSInfer's loss weights and scales out of range (NaN and inf included)."""
+    check_positive("reward_scale", reward_scale)
+    for name, value in (
+        ("kl_weight", kl_weight),
+        ("reward_decoder_weight", reward_decoder_weight),
+        ("state_kl_weight", state_kl_weight),
+        ("action_l2", action_l2),
+        ("exploration_noise", exploration_noise),
+    ):
+        check_non_negative(name, value)
 
 
 class DTSInfer(MetaRLAlgorithm, TD3):
@@ -144,16 +165,9 @@ class DTSInfer(MetaRLAlgorithm, TD3):
     ) -> None:
         if n_steps != 1:
             raise ValueError(f"DTSInfer does not support n-step returns: n_steps must be 1, got {n_steps}")
-        if reward_scale <= 0:
-            raise ValueError(f"reward_scale must be > 0, got {reward_scale}")
-        for name, value in (
-            ("kl_weight", kl_weight),
-            ("reward_decoder_weight", reward_decoder_weight),
-            ("state_kl_weight", state_kl_weight),
-            ("action_l2", action_l2),
-        ):
-            if value < 0:
-                raise ValueError(f"{name} must be >= 0, got {value}")
+        check_dtsinfer_arguments(
+            reward_scale, kl_weight, reward_decoder_weight, state_kl_weight, action_l2, exploration_noise
+        )
         if use_meta_prior:
             check_blend_arguments(meta_tau, meta_tasks_per_blend)
         self.exploration_noise = exploration_noise
@@ -202,6 +216,19 @@ class DTSInfer(MetaRLAlgorithm, TD3):
             seed=seed,
             device=device,
         )
+
+    def _check_arguments(self) -> None:
+        super()._check_arguments()
+        check_dtsinfer_arguments(
+            self.reward_scale,
+            self.kl_weight,
+            self.reward_decoder_weight,
+            self.state_kl_weight,
+            self.action_l2,
+            self.exploration_noise,
+        )
+        if self.use_meta_prior:
+            check_blend_arguments(self.meta_tau, self.meta_tasks_per_blend)
 
     def _before_networks(self) -> None:
         self.policy_kwargs = {

@@ -13,12 +13,14 @@ from __future__ import annotations
 import torch as th
 from torch import nn
 
+from sb3_dtsinfer.common.checks import check_finite
+
 
 def check_blend_arguments(meta_tau: float, tasks_per_blend: int) -> None:
     """Raise ``ValueError`` unless eq. (5) is a convex blend: ``0 < tau`` and ``n * tau <= 1``."""
     if int(tasks_per_blend) < 1:
         raise ValueError(f"meta_tasks_per_blend must be >= 1, got {tasks_per_blend}")
-    if not 0.0 < meta_tau <= 1.0:
+    if not 0.0 < check_finite("meta_tau", meta_tau) <= 1.0:
         raise ValueError(f"meta_tau must lie in (0, 1], got {meta_tau}")
     if tasks_per_blend * meta_tau > 1.0 + 1e-12:
         raise ValueError(

@@ -26,8 +26,9 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.sac import SAC
 from torch.nn import functional as F
 
-from sb3_dtsinfer.common.base_class import DEFAULT_EPISODE_LENGTH, MetaRLAlgorithm
+from sb3_dtsinfer.common.base_class import DEFAULT_EPISODE_LENGTH, MetaRLAlgorithm, policy_and_env
 from sb3_dtsinfer.common.buffers import MultiTaskReplayBuffer, TaskBatch
+from sb3_dtsinfer.common.checks import check_non_negative, check_positive
 from sb3_dtsinfer.pearl.policies import MlpPolicy, PEARLPolicy
 
 #: ``"reference"``: the reference's collect-then-train iterations after initial data on every training task;
@@ -238,8 +239,8 @@ class PEARL(MetaRLAlgorithm, SAC):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        if reward_scale <= 0 or kl_weight < 0:
-            raise ValueError(f"reward_scale must be > 0 and kl_weight >= 0, got {reward_scale} and {kl_weight}")
+        check_positive("reward_scale", reward_scale)
+        check_non_negative("kl_weight", kl_weight)
         if schedule not in SCHEDULES:
             raise ValueError(f"schedule must be one of {SCHEDULES}, got {schedule!r}")
         check_schedule_arguments(
@@ -251,8 +252,7 @@ class PEARL(MetaRLAlgorithm, SAC):
                 "train_steps_per_iteration": train_steps_per_iteration,
             },
         )
-        if env is None and isinstance(policy, str) and policy not in self.policy_aliases:
-            policy, env = "MlpPolicy", policy  # PEARL("MultiTaskCheetahVel-v0")
+        policy, env = policy_and_env(policy, env, self.policy_aliases)
         env = maybe_make_env(env, verbose)
         counts = reference_schedule_of(env)
         spec = _spec_of(env)
@@ -324,6 +324,26 @@ class PEARL(MetaRLAlgorithm, SAC):
 
     def initial_sweep_episodes(self) -> int:
         return self.initial_episodes
+
+    def _check_arguments(self) -> None:
+        super()._check_arguments()
+        check_positive("reward_scale", self.reward_scale)
+        check_non_negative("kl_weight", self.kl_weight)
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
+        check_episode_counts(
+            self.initial_episodes,
+            self.prior_episodes,
+            self.posterior_episodes,
+            self.extra_rl_episodes,
+            self.tasks_per_iteration,
+            self.train_steps_per_iteration,
+        )
+        if self.prior_episodes + self.posterior_episodes + self.extra_rl_episodes != self.episodes_per_task:
+            raise ValueError(
+                "episodes_per_task is prior_episodes + posterior_episodes + extra_rl_episodes for PEARL, got "
+                f"{self.episodes_per_task}"
+            )
 
     def visit_phase(
         self, visit_episode: np.ndarray, in_sweep: np.ndarray | None = None

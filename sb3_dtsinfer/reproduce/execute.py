@@ -123,6 +123,8 @@ def train_and_evaluate(
         wall_seconds = time.perf_counter() - start
     model_path = latest_zoo_run(folder / "logs" / spec.zoo_algo, spec.env) / f"{spec.env}.zip"
     model = rl_zoo3.utils.ALGOS[spec.zoo_algo].load(model_path, device="cpu")
+    if model.num_timesteps < steps:  # the Zoo saves the model of an interrupted run too
+        raise RuntimeError(f"{spec.algo} on {spec.env} seed {spec.seed} trained {model.num_timesteps} of {steps} steps")
     wrapper = class_by_name(entry["env_wrapper"]) if "env_wrapper" in entry else None
     results = evaluate_under_noise(
         model,
@@ -185,17 +187,25 @@ def save_result(out: Path, result: RunResult) -> None:
     folder = out / result.spec.folder
     folder.mkdir(parents=True, exist_ok=True)
     result.curve.save(folder / "evaluations.npz")
-    (folder / "result.json").write_text(result.to_json())
+    partial = folder / "result.json.partial"
+    partial.write_text(result.to_json())
+    partial.replace(folder / "result.json")  # atomic: a result is there whole or not at all
 
 
 def load_result(out: Path, spec: RunSpec) -> RunResult | None:
-    """The saved result of ``spec`` (``None``: not run yet).
+    """The saved result of ``spec`` (``None``: not run yet, or its ``result.json`` is unreadable).
 
     :param out: the output folder
     :param spec: the run
     """
     path = out / spec.folder / "result.json"
-    return RunResult.from_json(path.read_text()) if path.is_file() else None
+    if not path.is_file():
+        return None
+    try:
+        return RunResult.from_json(path.read_text())
+    except (ValueError, KeyError, TypeError) as error:  # json.JSONDecodeError is a ValueError
+        print(f"{path} is unreadable ({error}): the run is done again")
+        return None
 
 
 def run_all(
@@ -244,10 +254,17 @@ def _execute(specs: Sequence[RunSpec], out: Path, workers: int, ray_address: str
         yield from _execute_on_ray(specs, out, workers, ray_address)
         return
     # a fresh process per run (spawned: no torch state shared with this one)
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), max_tasks_per_child=1) as pool:
+    pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"), max_tasks_per_child=1)
+    try:
         futures = [pool.submit(execute_run, spec, str((out / spec.folder).resolve())) for spec in specs]
         for future in as_completed(futures):
             yield future.result()
+    except BaseException:  # Ctrl-C (or a failed run): cancel the queued runs and stop the running ones now
+        pool.shutdown(wait=False, cancel_futures=True)
+        for process in list(getattr(pool, "_processes", {}).values()):
+            process.terminate()
+        raise
+    pool.shutdown()
 
 
 def _execute_on_ray(specs: Sequence[RunSpec], out: Path, workers: int, address: str) -> Iterable[RunResult]:
@@ -262,8 +279,8 @@ def _execute_on_ray(specs: Sequence[RunSpec], out: Path, workers: int, address: 
         import ray
     except ImportError as error:
         raise ImportError("--ray needs the ray extra: pip install 'sb3-dtsinfer[ray]'") from error
-    if address == "local":
-        ray.init(num_cpus=workers, include_dashboard=False)
+    if address == "local":  # bound to the loopback: nothing of it listens on the host's network addresses
+        ray.init(num_cpus=workers, include_dashboard=False, _node_ip_address="127.0.0.1")
     else:
         ray.init(address=address)
     try:

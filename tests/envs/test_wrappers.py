@@ -5,6 +5,8 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.utils.env_checker import check_env as gymnasium_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import sb3_dtsinfer  # noqa: F401
 from sb3_dtsinfer.envs import (
@@ -179,3 +181,21 @@ def test_rl2_wrapper_observation_and_trial_boundaries() -> None:
     assert len({_goal(env) for _ in range(10) if env.reset() is not None}) > 1, "each trial draws a task"
     with pytest.raises(ValueError, match="trial_episodes"):
         RL2Wrapper(gym.make("MultiTaskPointNav-v0"), trial_episodes=0)
+
+
+@pytest.mark.parametrize(
+    ("wrapper", "kwargs"),
+    [
+        (GaussianObservationNoise, {"std": 0.1}),
+        (RandomStrideObservationNoise, {"std": 0.1, "stride_range": (2, 4), "burst_length": 2}),
+        (ObservationDropout, {"p": 0.2}),
+        (RandomTrainTask, {}),
+        (RL2Wrapper, {"trial_episodes": 2}),
+    ],
+)
+def test_wrappers_pass_the_env_checkers_and_rebuild_from_their_spec(wrapper: type, kwargs: dict) -> None:
+    env = wrapper(gym.make("MultiTaskPointNav-v0"), **kwargs)
+    gymnasium_check_env(env, skip_render_check=True)
+    sb3_check_env(env, warn=True, skip_render_check=True)
+    rebuilt = gym.make(env.spec)
+    assert type(rebuilt) is wrapper and env.spec.additional_wrappers[-1].kwargs == kwargs

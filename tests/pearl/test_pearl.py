@@ -174,7 +174,7 @@ def test_the_encoder_loss_sums_the_kl_over_the_meta_batch(tiny_pearl_kwargs) -> 
     model.infer_batch_task_latent = lambda task_ids: (th.zeros(len(task_ids), 3), kl, th.ones(()))
     model.critic_loss = lambda *args: th.zeros((), requires_grad=True)
     losses: list[float] = []
-    model.step_critic_side = lambda loss: losses.append(float(loss))
+    model.step_critic_side = lambda loss: losses.append(float(loss.detach()))
     model.train(1, model.batch_size)
     assert losses == [pytest.approx(0.25 * 10.0)], "kl_weight x the KL summed over the 4 tasks"
 

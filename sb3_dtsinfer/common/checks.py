@@ -1,0 +1,56 @@
+"""Argument checks shared by the algorithms, the envs and the buffers: finite numbers in range, finite data.
+
+Every check raises ``ValueError`` with the argument's name. A comparison such as ``value < 0`` lets NaN through (every
+comparison with NaN is false), so each check first asks ``math.isfinite``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+
+def check_finite(name: str, value: Any) -> float:
+    """``value`` as a float; ``ValueError`` unless it is a finite real number."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a finite number, got {value!r}") from None
+    if not math.isfinite(number):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    return number
+
+
+def check_non_negative(name: str, value: Any) -> float:
+    """``value`` as a float; ``ValueError`` unless finite and ``>= 0``."""
+    number = check_finite(name, value)
+    if number < 0:
+        raise ValueError(f"{name} must be >= 0, got {value}")
+    return number
+
+
+def check_positive(name: str, value: Any) -> float:
+    """``value`` as a float; ``ValueError`` unless finite and ``> 0``."""
+    number = check_finite(name, value)
+    if number <= 0:
+        raise ValueError(f"{name} must be > 0, got {value}")
+    return number
+
+
+def check_finite_rows(field: str, values: np.ndarray, step: int) -> None:
+    """``ValueError`` naming the environments whose ``field`` holds NaN or inf (one row per environment).
+
+    :param field: what the rows are (``"observation"``, ``"reward"``, ...)
+    :param values: ``(n_envs, ...)`` values
+    :param step: the number of transitions stored before these, for the message
+    """
+    finite = np.isfinite(np.asarray(values, dtype=np.float64)).reshape(len(values), -1).all(axis=1)
+    if not finite.all():
+        env_indices = np.flatnonzero(~finite).tolist()
+        raise ValueError(
+            f"Non-finite {field} from env {env_indices} at transition {step}: {np.asarray(values)[~finite]!r}. "
+            "A NaN or inf entering the replay buffer would spread into every parameter; check the env (SB3's "
+            "VecCheckNan shows where it first appears)"
+        )
