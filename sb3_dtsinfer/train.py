@@ -13,14 +13,25 @@ from collections.abc import Sequence
 
 from rl_zoo3.train import train as zoo_train
 
-from sb3_dtsinfer.zoo import register_with_zoo, with_default_config, zoo_argv
+from sb3_dtsinfer.zoo import recorded_training_steps, register_with_zoo, with_default_config, zoo_argv
+
+#: Exit status of a training stopped before its budget (Ctrl-C), as a shell reports SIGINT.
+INTERRUPTED_STATUS = 130
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    """Run the Zoo's ``train`` on ``argv`` (default: the command line)."""
+    """Run the Zoo's ``train`` on ``argv`` (default: the command line).
+
+    A run interrupted before its budget (the Zoo catches Ctrl-C and saves the partial model) ends with
+    ``SystemExit(130)`` and a message, so that scripts do not take it for a finished one.
+    """
     register_with_zoo()
-    with zoo_argv(with_default_config(sys.argv[1:] if argv is None else argv)):
+    with zoo_argv(with_default_config(sys.argv[1:] if argv is None else argv)), recorded_training_steps() as records:
         zoo_train()
+    for trained, planned in records:
+        if trained < planned:
+            print(f"Training interrupted after {trained} of {planned} steps; the saved model is a partial one")
+            raise SystemExit(INTERRUPTED_STATUS)
 
 
 if __name__ == "__main__":

@@ -104,3 +104,26 @@ def zoo_argv(arguments: Sequence[str]) -> Iterator[None]:
         yield
     finally:
         sys.argv = saved_argv
+
+
+@contextmanager
+def recorded_training_steps() -> Iterator[list[tuple[int, int]]]:
+    """Inside, each Zoo training appends ``(steps trained, steps planned)`` to the yielded list.
+
+    The Zoo's ``ExperimentManager.learn`` swallows ``KeyboardInterrupt`` (and then saves the partial model under the
+    final name); the record lets ``python -m sb3_dtsinfer.train`` tell an interrupted run from a finished one.
+    """
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    records: list[tuple[int, int]] = []
+    original = ExperimentManager.learn
+
+    def learn(manager: ExperimentManager, model: Any) -> None:
+        original(manager, model)  # model.learn(n_timesteps): the count starts at 0 (with -i too)
+        records.append((model.num_timesteps, int(manager.n_timesteps)))
+
+    ExperimentManager.learn = learn  # type: ignore[method-assign]
+    try:
+        yield records
+    finally:
+        ExperimentManager.learn = original  # type: ignore[method-assign]

@@ -167,3 +167,19 @@ def test_baselines_train_and_enjoy_through_the_zoo(algo: str, params: list[str],
     output = capsys.readouterr().out
     assert "Episode Reward" in output
     assert ("Adaptation returns by episode" in output) == (algo == "pearl"), "RL^2 adapts through its hidden state"
+
+
+def test_an_interrupted_training_exits_non_zero(tmp_path, monkeypatch, capsys) -> None:
+    """The Zoo swallows Ctrl-C and saves the partial model; ``train`` then exits with 130, not 0."""
+    learn = DTSInfer.learn
+
+    def interrupted_learn(self, total_timesteps, **kwargs):
+        learn(self, 150, **kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(DTSInfer, "learn", interrupted_learn)
+    argv = ["--algo", "dtsinfer", "--env", "MultiTaskPointNav-v0", "-f", str(tmp_path), "-n", "300"]
+    with pytest.raises(SystemExit) as exit_info:
+        main([*argv, "-params", *TINY])
+    assert exit_info.value.code == 130
+    assert "interrupted after 150 of 300 steps" in capsys.readouterr().out
