@@ -151,3 +151,23 @@ def test_meta_eval_callback_refuses_bad_task_counts(n_tasks: int) -> None:
 def test_enjoy_refuses_negative_test_tasks() -> None:
     with pytest.raises(SystemExit, match="--test-task must be"):
         parse_own_flags(["--test-task", "-5"])
+
+
+def test_load_replay_buffer_checks_the_tasks_spaces_and_class(tmp_path: Path, tiny_kwargs) -> None:
+    model = DTSInfer(POINT, **tiny_kwargs())
+    model.learn(150)
+    model.save_replay_buffer(tmp_path / "buffer")
+    other_tasks = DTSInfer("MlpPolicy", gym.make(POINT, task_seed=7), **tiny_kwargs())
+    with pytest.raises(ValueError, match="its training tasks differ"):
+        other_tasks.load_replay_buffer(tmp_path / "buffer")
+    cheetah = DTSInfer("MultiTaskCheetahVel-v0", **tiny_kwargs(buffer_size=2000))
+    with pytest.raises(ValueError, match="its observation space, action space, training tasks differ"):
+        cheetah.load_replay_buffer(tmp_path / "buffer")
+    td3 = TD3("MlpPolicy", POINT, learning_starts=10, policy_kwargs={"net_arch": [16]})
+    td3.learn(20)
+    td3.save_replay_buffer(tmp_path / "td3_buffer")
+    with pytest.raises(ValueError, match="holds a ReplayBuffer, not a MultiTaskReplayBuffer"):
+        other_tasks.load_replay_buffer(tmp_path / "td3_buffer")
+    fresh = DTSInfer(POINT, **tiny_kwargs())
+    fresh.load_replay_buffer(tmp_path / "buffer")
+    assert fresh.replay_buffer.size() == 150

@@ -31,7 +31,7 @@ import torch as th
 from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
 from stable_baselines3.common.logger import configure
-from stable_baselines3.common.save_util import load_from_zip_file
+from stable_baselines3.common.save_util import load_from_pkl, load_from_zip_file
 from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.vec_env import VecEnv
 
@@ -281,6 +281,32 @@ class MetaRLAlgorithm:
             path, env, device, custom_objects, print_system_info, force_reset, **kwargs
         )
 
+    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
+        """Load a replay buffer saved by ``save_replay_buffer``: ``ValueError`` (and the current buffer kept) unless it
+        is a :class:`MultiTaskReplayBuffer` of this model's training tasks and spaces.
+
+        :param path: the pickle file
+        :param truncate_last_traj: unused (SB3's, for HER buffers)
+        """
+        buffer = load_from_pkl(path, self.verbose)  # type: ignore[attr-defined]
+        if not isinstance(buffer, MultiTaskReplayBuffer):
+            raise ValueError(f"{path} holds a {type(buffer).__name__}, not a MultiTaskReplayBuffer")
+        mismatches = [
+            name
+            for name, saved, own in (
+                ("observation space", buffer.observation_space, self.observation_space),  # type: ignore[attr-defined]
+                ("action space", buffer.action_space, self.action_space),  # type: ignore[attr-defined]
+                ("training tasks", [canonical_task(t) for t in buffer.task_index.tasks], self.train_tasks or []),
+            )
+            if saved != own
+        ]
+        if mismatches:
+            raise ValueError(
+                f"The replay buffer at {path} was saved for another model: its {', '.join(mismatches)} differ"
+            )
+        buffer.device = self.device
+        self.replay_buffer = buffer
+
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, tensors = super()._get_torch_save_params()  # type: ignore[misc]
         state_dicts += [f"{name}.optimizer" for name in self._extra_optimized_modules()]
@@ -527,7 +553,8 @@ class MetaRLAlgorithm:
         """Adapt to a task: run episodes on it from the prior, keep all their transitions as context.
 
         Afterwards ``predict()`` acts on the mean of the posterior over every collected transition (of all sub-envs
-        of a VecEnv) until :meth:`reset_task` or the next ``learn()``. Works on a freshly loaded model.
+        of a VecEnv) until :meth:`reset_task` or the next ``learn()``. Works on a freshly loaded model. The posterior is
+        not saved with the model: a model saved after ``adapt`` acts on the prior once loaded, until it adapts again.
 
         :param env: a plain env or a VecEnv with the task API (wrappers such as the noise models are fine)
         :param n_episodes: episodes to run, one after another, with the posterior carried over
