@@ -171,3 +171,20 @@ def test_load_replay_buffer_checks_the_tasks_spaces_and_class(tmp_path: Path, ti
     fresh = DTSInfer(POINT, **tiny_kwargs())
     fresh.load_replay_buffer(tmp_path / "buffer")
     assert fresh.replay_buffer.size() == 150
+
+
+def test_a_model_for_another_task_family_with_the_same_spaces_is_refused(tmp_path: Path, tiny_kwargs) -> None:
+    model = DTSInfer("MultiTaskCheetahVel-v0", **tiny_kwargs(buffer_size=2000))
+    model.save(tmp_path / "vel")
+    with pytest.raises(ValueError, match=r"trained on tasks with keys \['velocity'\], the env's tasks have"):
+        DTSInfer.load(tmp_path / "vel", env=gym.make("MultiTaskCheetahFwdBack-v0"))
+
+
+def test_reproduce_names_a_missing_extra_before_any_run(monkeypatch) -> None:
+    import importlib.util
+
+    from sb3_dtsinfer.reproduce import cli
+
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name: None if name == "pandas" else object())
+    with pytest.raises(SystemExit, match=r"needs the plots extra \(pandas missing\)"):
+        cli.main(["--experiment", "navigation", "--budget", "smoke", "--out", "unused"])

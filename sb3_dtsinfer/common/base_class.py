@@ -89,6 +89,15 @@ def check_meta_arguments(
         raise ValueError(f"batch_size ({batch_size}) must be >= task_batch_size ({task_batch_size})")
 
 
+def check_same_task_family(saved: list[Task] | None, env_tasks: list[Task] | None) -> None:
+    """``ValueError`` when a model trained on one task family is loaded on an env of another (same spaces, say
+    Cheetah-Vel and Cheetah-FwdBack)."""
+    if saved and env_tasks and set(saved[0]) != set(env_tasks[0]):
+        raise ValueError(
+            f"The model was trained on tasks with keys {sorted(saved[0])}, the env's tasks have {sorted(env_tasks[0])}"
+        )
+
+
 def policy_and_env(policy: Any, env: Any, policy_aliases: dict[str, Any]) -> tuple[Any, Any]:
     """``Algo("EnvId-v0")`` and ``Algo(env)`` mean ``Algo("MlpPolicy", env)``."""
     if env is None and (
@@ -275,6 +284,8 @@ class MetaRLAlgorithm:
                 f"{path} was not saved by {cls.__name__}: its policy class is {name}, {cls.__name__} needs a "
                 f"{expected.__name__}; load it with the algorithm that saved it"
             )
+        if env is not None:
+            check_same_task_family((data or {}).get("train_tasks"), train_tasks_of(as_vec_env(env), require=False))
         if isinstance(path, io.BufferedIOBase):
             path.seek(0)
         return super().load(  # type: ignore[misc]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -41,6 +42,21 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     return args
 
 
+#: The extras the command needs, by the modules it imports from them.
+EXTRAS = {"plots": ("matplotlib", "pandas", "scipy"), "ray": ("ray",)}
+
+
+def check_extras(uses_ray: bool) -> None:
+    """``SystemExit`` naming a missing extra before any run starts (not after hours of training, at the plots)."""
+    needed = ["plots", *(["ray"] if uses_ray else [])]
+    for extra in needed:
+        missing = [module for module in EXTRAS[extra] if importlib.util.find_spec(module) is None]
+        if missing:
+            raise SystemExit(
+                f"reproduce needs the {extra} extra ({', '.join(missing)} missing): pip install 'sb3-dtsinfer[{extra}]'"
+            )
+
+
 def main(argv: Sequence[str] | None = None) -> list[RunResult]:
     """Plan, run (or resume) and report; returns the results of every planned run.
 
@@ -48,6 +64,7 @@ def main(argv: Sequence[str] | None = None) -> list[RunResult]:
     :return: the results of the finished planned runs
     """
     args = parse_args(argv)
+    check_extras(args.ray is not None)
     specs = plan_runs(args.experiment, args.budget, args.seeds, args.algos, args.envs)
     if not specs:
         raise SystemExit("No run matches these experiments, --algos and --envs")
