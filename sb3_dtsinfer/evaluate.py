@@ -21,9 +21,17 @@ from typing import Any
 import gymnasium as gym
 from rich.console import Console
 from rich.table import Table
-from stable_baselines3.common.utils import set_random_seed
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.utils import check_for_correct_spaces, set_random_seed
 
-from sb3_dtsinfer.common.env_utils import first_tasks, model_zip, positive_int
+from sb3_dtsinfer.common.env_utils import (
+    as_vec_env,
+    check_same_task_family,
+    first_tasks,
+    model_zip,
+    positive_int,
+    train_tasks_of,
+)
 from sb3_dtsinfer.common.evaluation import AdaptationResult, evaluate_adaptation
 from sb3_dtsinfer.envs import GaussianObservationNoise, ObservationDropout, RandomStrideObservationNoise
 from sb3_dtsinfer.registry import ALGORITHMS
@@ -78,6 +86,7 @@ def evaluate_under_noise(
         env = noise_wrapper(noise, std, p)(gym.make(env_id, **(env_kwargs or {})))
         if env_wrapper is not None:
             env = env_wrapper(env)
+        check_model_fits_env(model, env)
         env.reset(seed=seed)
         tasks = first_tasks(env.unwrapped.test_tasks, n_tasks)
         results[noise] = evaluate_adaptation(
@@ -119,6 +128,12 @@ def write_results(results: dict[str, AdaptationResult], out: Path, metadata: dic
             for episode, (mean, std) in enumerate(zip(result.mean, result.std, strict=True), start=1):
                 writer.writerow([noise, episode, f"{mean:.6g}", f"{std:.6g}", len(result.tasks)])
     return csv_path
+
+
+def check_model_fits_env(model: BaseAlgorithm, env: gym.Env) -> None:
+    """``ValueError`` when ``model`` was trained on other spaces or another task family than ``env``'s."""
+    check_for_correct_spaces(env, model.observation_space, model.action_space)
+    check_same_task_family(getattr(model, "train_tasks", None), train_tasks_of(as_vec_env(env), require=False))
 
 
 def main(argv: list[str] | None = None) -> dict[str, AdaptationResult]:

@@ -113,7 +113,7 @@ def test_load_overrides_pass_the_constructor_checks(overrides: dict[str, Any], m
 
 
 def test_a_model_for_another_env_is_refused(saved) -> None:
-    with pytest.raises(ValueError, match="spaces do not match"):
+    with pytest.raises(ValueError, match=r"trained on tasks with keys \['goal'\], the env's tasks have \['velocity'\]"):
         DTSInfer.load(saved["dtsinfer"], env=gym.make("MultiTaskCheetahVel-v0"))
 
 
@@ -188,3 +188,10 @@ def test_reproduce_names_a_missing_extra_before_any_run(monkeypatch) -> None:
     monkeypatch.setattr(importlib.util, "find_spec", lambda name: None if name == "pandas" else object())
     with pytest.raises(SystemExit, match=r"needs the plots extra \(pandas missing\)"):
         cli.main(["--experiment", "navigation", "--budget", "smoke", "--out", "unused"])
+
+
+def test_evaluate_refuses_a_model_of_another_env_or_algorithm(saved) -> None:
+    with pytest.raises(ValueError, match="Observation spaces do not match"):
+        evaluate_main(["--model", str(saved["dtsinfer"]), "--env", "MultiTaskCheetahVel-v0", "--n-tasks", "1"])
+    with pytest.raises(ValueError, match="not saved by PEARL"):
+        evaluate_main(["--model", str(saved["dtsinfer"]), "--env", POINT, "--algo", "pearl"])

@@ -38,7 +38,13 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_dtsinfer.common.adaptation import run_posterior_episodes
 from sb3_dtsinfer.common.buffers import MultiTaskReplayBuffer, TaskBatch
 from sb3_dtsinfer.common.checks import check_finite, check_non_negative
-from sb3_dtsinfer.common.env_utils import as_vec_env, check_flat_box, episode_length_of, train_tasks_of
+from sb3_dtsinfer.common.env_utils import (
+    as_vec_env,
+    check_flat_box,
+    check_same_task_family,
+    episode_length_of,
+    train_tasks_of,
+)
 from sb3_dtsinfer.common.posterior import CONTEXT_UPDATES, TaskPosterior
 from sb3_dtsinfer.common.schedule import MetaTaskCallback, TaskSchedule
 from sb3_dtsinfer.common.task_encoder import LatentGaussian, context_rows
@@ -87,15 +93,6 @@ def check_meta_arguments(
             raise ValueError(f"{name} must be >= 1, got {value}")
     if batch_size < task_batch_size:
         raise ValueError(f"batch_size ({batch_size}) must be >= task_batch_size ({task_batch_size})")
-
-
-def check_same_task_family(saved: list[Task] | None, env_tasks: list[Task] | None) -> None:
-    """``ValueError`` when a model trained on one task family is loaded on an env of another (same spaces, say
-    Cheetah-Vel and Cheetah-FwdBack)."""
-    if saved and env_tasks and set(saved[0]) != set(env_tasks[0]):
-        raise ValueError(
-            f"The model was trained on tasks with keys {sorted(saved[0])}, the env's tasks have {sorted(env_tasks[0])}"
-        )
 
 
 def policy_and_env(policy: Any, env: Any, policy_aliases: dict[str, Any]) -> tuple[Any, Any]:

@@ -91,3 +91,12 @@ def model_zip(text: str) -> Path:
         if candidate.is_file():
             return candidate
     raise argparse.ArgumentTypeError(f"no model zip file at {text}")
+
+
+def check_same_task_family(saved: list[Task] | None, env_tasks: list[Task] | None) -> None:
+    """``ValueError`` when a model trained on one task family is loaded on an env of another (same spaces, say
+    Cheetah-Vel and Cheetah-FwdBack)."""
+    if saved and env_tasks and set(saved[0]) != set(env_tasks[0]):
+        raise ValueError(
+            f"The model was trained on tasks with keys {sorted(saved[0])}, the env's tasks have {sorted(env_tasks[0])}"
+        )
