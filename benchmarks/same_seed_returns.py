@@ -8,6 +8,7 @@ Result of the architecture refactor: ``benchmarks/results/refactor_same_seed.jso
 
 from __future__ import annotations
 
+import inspect
 import json
 import time
 
@@ -22,7 +23,10 @@ POINT = "MultiTaskPointNav-v0"
 def main() -> None:
     th.set_num_threads(1)
     out = {}
-    for name, algorithm, extra in (("dtsinfer", DTSInfer, {}), ("pearl", PEARL, {"task_batch_size": 4})):
+    pearl_extra: dict = {"task_batch_size": 4}
+    if "schedule" in inspect.signature(PEARL).parameters:  # since the PEARL-reference issue (its default trains later)
+        pearl_extra["schedule"] = "interleaved"
+    for name, algorithm, extra in (("dtsinfer", DTSInfer, {}), ("pearl", PEARL, pearl_extra)):
         model = algorithm(
             POINT,
             learning_starts=500,
