@@ -156,3 +156,22 @@ def test_latest_zoo_run_skips_an_interrupted_attempt(tmp_path) -> None:
 def test_a_symmetric_log_axis_only_when_a_run_diverged() -> None:
     assert outlier_linthresh([np.array([-200.0, -80.0, -150.0])]) is None
     assert outlier_linthresh([np.array([-200.0, -80.0, -150.0]), np.array([-17000.0])]) == 175.0
+
+
+def test_an_interrupted_run_is_not_recorded(tmp_path, monkeypatch) -> None:
+    """Ctrl-C inside a run's training: the Zoo saves the partial model, ``train`` exits with 130 and the run fails
+    instead of writing a result that a rerun would skip."""
+    from sb3_dtsinfer import DTSInfer
+    from sb3_dtsinfer.reproduce.execute import execute_run
+
+    learn = DTSInfer.learn
+
+    def interrupted_learn(self, total_timesteps, **kwargs):
+        learn(self, 300, **kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(DTSInfer, "learn", interrupted_learn)
+    with pytest.raises(SystemExit) as exit_info:
+        execute_run(RunSpec("dtsinfer", POINT, 0, "smoke"), str(tmp_path / "run"))
+    assert exit_info.value.code == 130
+    assert not list(tmp_path.rglob("result.json"))
