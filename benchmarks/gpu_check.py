@@ -1,0 +1,79 @@
+"""The GPU path in one short command: train, save, load, adapt and act on a CUDA device (DTSInfer and PEARL).
+
+Usage: ``python benchmarks/gpu_check.py [--device cuda] [--steps 600] [--out benchmarks/results/gpu_check.json]``
+
+For each algorithm: a small model on PointNav trains ``--steps`` steps on ``--device``, is saved and loaded back on
+the same device, adapts to a held-out goal and predicts; the check records where the acting latent and the networks
+live, the adapted returns and the wall times. Without CUDA it says so and exits 0 (``--device cpu`` runs the same
+steps on the CPU, as a smoke test of the script).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import torch as th
+
+from sb3_dtsinfer import PEARL, DTSInfer
+
+POINT = "MultiTaskPointNav-v0"
+SMALL = {"learning_starts": 200, "batch_size": 64, "buffer_size": 20_000, "seed": 0}
+ALGORITHMS: dict[str, tuple[type, dict[str, Any]]] = {
+    "dtsinfer": (DTSInfer, {"policy_kwargs": {"net_arch": [64, 64]}}),
+    "pearl": (PEARL, {"schedule": "interleaved", "batch_size": 16, "policy_kwargs": {"net_arch": [64, 64]}}),
+}
+
+
+def check(name: str, device: str, steps: int, folder: Path) -> dict[str, Any]:
+    algorithm, extra = ALGORITHMS[name]
+    model = algorithm(POINT, device=device, **{**SMALL, **extra})
+    start = time.perf_counter()
+    model.learn(steps)
+    train_seconds = time.perf_counter() - start
+    model.save(folder / name)
+    loaded = algorithm.load(folder / name, env=gym.make(POINT), device=device)
+    env = gym.make(POINT)
+    returns = loaded.adapt(env, n_episodes=2, task=env.unwrapped.test_tasks[0])
+    obs, _ = env.reset()
+    action, _ = loaded.predict(obs, deterministic=True)
+    return {
+        "train_seconds": round(train_seconds, 2),
+        "steps_per_second": round(steps / train_seconds, 1),
+        "networks_on": str(next(loaded.policy.parameters()).device),
+        "acting_latent_on": str(loaded.policy.task_latent.device),
+        "adapted_returns": [round(float(value), 2) for value in returns],
+        "action": [round(float(value), 4) for value in action],
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--device", default="cuda")
+    parser.add_argument("--steps", type=int, default=600)
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/gpu_check.json"))
+    args = parser.parse_args()
+    if args.device.startswith("cuda") and not th.cuda.is_available():
+        print("No CUDA device here: nothing to check (run it where a GPU is available)")
+        return
+    record: dict[str, Any] = {
+        "device": args.device,
+        "device_name": th.cuda.get_device_name() if args.device.startswith("cuda") else platform.processor(),
+        "torch": th.__version__,
+    }
+    with tempfile.TemporaryDirectory() as folder:
+        for name in ALGORITHMS:
+            record[name] = check(name, args.device, args.steps, Path(folder))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(record, indent=1))
+    print(json.dumps(record, indent=1))
+
+
+if __name__ == "__main__":
+    main()
