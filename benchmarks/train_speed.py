@@ -7,7 +7,9 @@ Both use actor/critic nets 400-300, batch 256 and one gradient step per env step
 encoder, state VAE and meta-blending with its defaults (the decision networks are then exactly TD3's;
 ``--layer-norm`` adds layer norm to DTSInfer's actor and critics). Each round trains each
 algorithm for ``--steps`` steps after ``--warmup`` random-action steps (timed separately, excluded); the median
-steps/s over rounds is reported, with the ratio DTSInfer / TD3. Results go to ``benchmarks/train_speed.json``.
+steps/s over rounds is reported, with the ratio DTSInfer / TD3, next to the FLOPs of one update (counted by
+``torch.utils.flop_counter``), the GFLOP/s that the measured rate achieves and this machine's matrix-product peak in
+float32 and bfloat16 on the nets' largest layer shape. Results go to ``benchmarks/train_speed.json``.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import numpy as np
 import torch as th
 from stable_baselines3 import TD3
 from stable_baselines3.common.noise import NormalActionNoise
+from torch.utils.flop_counter import FlopCounterMode
 
 from sb3_dtsinfer import DTSInfer
 
@@ -57,6 +60,31 @@ def steps_per_second(
     return steps / (time.perf_counter() - start)
 
 
+def update_flops(algo: str, env_id: str, device: str) -> int:
+    """FLOPs of one gradient step (forward and backward of every network it trains), counted by torch."""
+    model = make(algo, env_id, 300, device, 0)
+    model.learn(400)
+    with FlopCounterMode(display=False) as counter:
+        model.train(2, model.batch_size)  # two steps: TD3's delayed actor update runs every second one
+    return counter.get_total_flops() // 2
+
+
+def matmul_peak_gflops(dtype: th.dtype, device: str, shape: tuple[int, int, int] = (256, 400, 300)) -> float:
+    """This machine's matrix-product rate on the nets' largest layer shape ``(batch, in, out)``, in GFLOP/s."""
+    batch, n_in, n_out = shape
+    a = th.randn(batch, n_in, device=device, dtype=dtype)
+    b = th.randn(n_in, n_out, device=device, dtype=dtype)
+    for _ in range(20):
+        a @ b
+    repeats = 500
+    start = time.perf_counter()
+    for _ in range(repeats):
+        a @ b
+    if device.startswith("cuda"):
+        th.cuda.synchronize()
+    return 2 * batch * n_in * n_out * repeats / (time.perf_counter() - start) / 1e9
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="MultiTaskCheetahVel-v0")
@@ -79,6 +107,12 @@ def main() -> None:
     medians = {algo: float(np.median(values)) for algo, values in rates.items()}
     ratio = medians["dtsinfer"] / medians["td3"]
     print(f"median steps/s: TD3 {medians['td3']:.1f}, DTSInfer {medians['dtsinfer']:.1f}, ratio {ratio:.3f}")
+    flops = {algo: update_flops(algo, args.env, args.device) for algo in rates}
+    achieved = {algo: flops[algo] * medians[algo] / 1e9 for algo in rates}  # one gradient step per env step
+    peaks = {str(dtype): matmul_peak_gflops(dtype, args.device) for dtype in (th.float32, th.bfloat16)}
+    for algo in rates:
+        print(f"{algo}: {flops[algo] / 1e9:.2f} GFLOP per update, {achieved[algo]:.1f} GFLOP/s achieved")
+    print("matrix-product peak (256 x 400 x 300): " + ", ".join(f"{k} {v:.1f} GFLOP/s" for k, v in peaks.items()))
     report = {
         "env": args.env,
         "device": args.device,
@@ -89,6 +123,9 @@ def main() -> None:
         "rates": rates,
         "median_steps_per_s": medians,
         "ratio_dtsinfer_over_td3": round(ratio, 3),
+        "flops_per_update": flops,
+        "achieved_gflops_per_s": {algo: round(value, 2) for algo, value in achieved.items()},
+        "matmul_peak_gflops_per_s": {key: round(value, 1) for key, value in peaks.items()},
     }
     args.out.write_text(json.dumps(report, indent=2))
     print(f"wrote {args.out}")
