@@ -9,15 +9,18 @@ Variants (``sb3_dtsinfer.PEARL``, one torch thread; on PointNav the nets of the 
 - ``reference``: the defaults (the reference's schedule and step counts of the env family, 256 transitions per task
   x 16 tasks, KL summed over the meta-batch, critic loss without 0.5) and, on PointNav, point-robot's context batch
   of 64;
+- ``reference_default_counts``: the same with the visits of the reference's ``default.py`` (400 prior + 400 extra RL
+  steps: 2 + 2 episodes), so that each visit has one episode on a posterior sample (point-robot's 200 + 200 steps
+  are one episode each here, and each phase starts on a prior sample);
 - ``before``: the settings before the issue, through today's options: the interleaved schedule (one gradient step
   per env step after a 10k-step random warm-up), 16 transitions per task (256 per gradient step), visits of 2 prior
   and 3 extra RL episodes, context batch 100, and ``kl_weight=0.0125``: the old loss ``0.5 * critic + 0.1 *
   mean_KL`` is half of ``critic + 0.0125 * sum_KL`` over 16 tasks, and Adam does not see a constant factor.
 
-Each run trains ``--steps`` steps and writes ``<out>/<env>_<variant>_seed<k>.json``: training time and gradient
-steps, the adaptation curve on the held-out tasks (5 episodes from the prior, posterior sampling, deterministic
-actions; PointNav: the 20 goals of the DTSInfer fidelity runs) and the reference's protocol (2 exploration
-trajectories on prior samples, the 3rd reported).
+Each run trains ``--steps`` steps and writes ``<out>/<env>_<variant>_seed<k>[_<steps>k].json`` and the model zip
+(not committed): training time and gradient steps, the adaptation curve on the held-out tasks (5 episodes from the
+prior, posterior sampling, deterministic actions; PointNav: the 20 goals of the DTSInfer fidelity runs) and the
+reference's protocol (2 exploration trajectories on prior samples, the 3rd reported).
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ from sb3_dtsinfer.common.evaluation import evaluate_adaptation
 POINT = "MultiTaskPointNav-v0"
 VARIANTS: dict[str, dict[str, Any]] = {
     "reference": {},
+    "reference_default_counts": {"prior_episodes": 2, "extra_rl_episodes": 2},
     "before": {
         "schedule": "interleaved",
         "batch_size": 16,
@@ -63,23 +67,24 @@ def variant_kwargs(variant: str, env_id: str, initial_episodes: int | None) -> d
 
 def markdown_table(folder: Path) -> str:
     """One row per env and variant: mean (and per-seed) returns by episode, the reference protocol, time."""
-    runs: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    runs: dict[tuple[str, str, int], list[dict[str, Any]]] = {}
     for path in sorted(folder.glob("*_seed*.json")):
         record = json.loads(path.read_text())
-        runs.setdefault((record["env"], record["variant"]), []).append(record)
+        runs.setdefault((record["env"], record["variant"], record["steps"]), []).append(record)
     lines = [
-        "| env | variant | seeds | return by episode 1-5 (mean over seeds) | per seed, episodes 2 / 3 | "
+        "| env | variant | steps | seeds | return by episode 1-5 (mean over seeds) | per seed, episodes 2 / 3 | "
         "reference protocol (3rd episode after 2 on the prior) | train time per run (s) | gradient steps |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for (env_id, variant), records in runs.items():
+    for (env_id, variant, steps), records in runs.items():
         curve = np.mean([record["returns_by_episode"] for record in records], axis=0)
         per_seed = "; ".join(f"{r['returns_by_episode'][1]:.0f} / {r['returns_by_episode'][2]:.0f}" for r in records)
         protocol = ", ".join(f"{r['reference_protocol_adapted']:.1f}" for r in records)
         seconds = ", ".join(f"{r['train_seconds']:.0f}" for r in records)
         seeds = ",".join(str(r["seed"]) for r in records)
+        returns = ", ".join(f"{v:.1f}" for v in curve)
         lines.append(
-            f"| {env_id} | {variant} | {seeds} | {', '.join(f'{v:.1f}' for v in curve)} | {per_seed} | {protocol} | "
+            f"| {env_id} | {variant} | {steps // 1000}k | {seeds} | {returns} | {per_seed} | {protocol} | "
             f"{seconds} | {records[0]['gradient_steps']} |"
         )
     return "\n".join(lines)
@@ -125,6 +130,9 @@ def main() -> None:
         "reference_protocol_adapted": round(protocol.adapted_mean, 2),
     }
     name = f"{args.env.removeprefix('MultiTask').removesuffix('-v0').lower()}_{args.variant}_seed{args.seed}"
+    if args.steps != 100_000:
+        name += f"_{args.steps // 1000}k"
+    model.save(args.out / f"{name}.zip")  # (not committed) for probes of the trained model
     (args.out / f"{name}.json").write_text(json.dumps(record, indent=1))
     print(json.dumps({key: value for key, value in record.items() if key != "per_task_returns"}))
 

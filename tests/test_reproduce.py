@@ -175,3 +175,42 @@ def test_an_interrupted_run_is_not_recorded(tmp_path, monkeypatch) -> None:
         execute_run(RunSpec("dtsinfer", POINT, 0, "smoke"), str(tmp_path / "run"))
     assert exit_info.value.code == 130
     assert not list(tmp_path.rglob("result.json"))
+
+
+def test_ctrl_c_cancels_queued_runs_and_stops_running_ones(tmp_path) -> None:
+    """The first Ctrl-C while runs train: the queued one never starts and the running worker is gone within seconds."""
+    import _thread
+    import threading
+    import time
+
+    from sb3_dtsinfer.reproduce.execute import _execute
+
+    specs = [RunSpec(algo, POINT, seed, "smoke") for algo in ("dtsinfer", "td3") for seed in (0, 1)]
+    timer = threading.Timer(8.0, _thread.interrupt_main)  # Ctrl-C while the first run trains
+    timer.start()
+    start = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):
+        for _ in _execute(specs, tmp_path, 1, None):
+            pass
+    assert time.perf_counter() - start < 30, "the interrupt does not wait for the queued runs"
+    assert not list(tmp_path.rglob("result.json"))
+    time.sleep(1)
+    import multiprocessing
+
+    assert not [child for child in multiprocessing.active_children() if child.is_alive()], "no worker left running"
+
+
+def test_a_local_ray_instance_binds_to_the_loopback(monkeypatch, tmp_path) -> None:
+    ray = pytest.importorskip("ray")
+    from sb3_dtsinfer.reproduce.execute import _execute_on_ray
+
+    seen: dict = {}
+
+    def recording_init(**kwargs) -> None:
+        seen.update(kwargs)
+        raise RuntimeError("recorded")
+
+    monkeypatch.setattr(ray, "init", recording_init)
+    with pytest.raises(RuntimeError, match="recorded"):
+        list(_execute_on_ray([RunSpec("td3", POINT, 0, "smoke")], tmp_path, 1, "local"))
+    assert seen["_node_ip_address"] == "127.0.0.1" and seen["include_dashboard"] is False

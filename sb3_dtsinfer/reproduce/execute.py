@@ -260,9 +260,12 @@ def _execute(specs: Sequence[RunSpec], out: Path, workers: int, ray_address: str
         for future in as_completed(futures):
             yield future.result()
     except BaseException:  # Ctrl-C (or a failed run): cancel the queued runs and stop the running ones now
+        workers_running = list((getattr(pool, "_processes", None) or {}).values())
         pool.shutdown(wait=False, cancel_futures=True)
-        for process in list(getattr(pool, "_processes", {}).values()):
+        for process in workers_running:
             process.terminate()
+        for process in workers_running:
+            process.join(timeout=5)
         raise
     pool.shutdown()
 
