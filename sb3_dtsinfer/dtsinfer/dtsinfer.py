@@ -165,11 +165,6 @@ class DTSInfer(MetaRLAlgorithm, TD3):
     ) -> None:
         if n_steps != 1:
             raise ValueError(f"DTSInfer does not support n-step returns: n_steps must be 1, got {n_steps}")
-        check_dtsinfer_arguments(
-            reward_scale, kl_weight, reward_decoder_weight, state_kl_weight, action_l2, exploration_noise
-        )
-        if use_meta_prior:
-            check_blend_arguments(meta_tau, meta_tasks_per_blend)
         self.exploration_noise = exploration_noise
         self.action_l2 = action_l2
         self.reward_scale = reward_scale

@@ -239,8 +239,6 @@ class PEARL(MetaRLAlgorithm, SAC):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        check_positive("reward_scale", reward_scale)
-        check_non_negative("kl_weight", kl_weight)
         if schedule not in SCHEDULES:
             raise ValueError(f"schedule must be one of {SCHEDULES}, got {schedule!r}")
         check_schedule_arguments(
@@ -275,14 +273,7 @@ class PEARL(MetaRLAlgorithm, SAC):
         self.train_steps_per_iteration = int(
             counts.train_steps_per_iteration if train_steps_per_iteration is None else train_steps_per_iteration
         )
-        check_episode_counts(
-            self.initial_episodes,
-            self.prior_episodes,
-            self.posterior_episodes,
-            self.extra_rl_episodes,
-            self.tasks_per_iteration,
-            self.train_steps_per_iteration,
-        )
+        self._check_episode_counts()  # before the base's episodes_per_task check, for the message that names the cause
         episodes_per_task = self.prior_episodes + self.posterior_episodes + self.extra_rl_episodes
         super().__init__(
             policy,
@@ -325,12 +316,7 @@ class PEARL(MetaRLAlgorithm, SAC):
     def initial_sweep_episodes(self) -> int:
         return self.initial_episodes
 
-    def _check_arguments(self) -> None:
-        super()._check_arguments()
-        check_positive("reward_scale", self.reward_scale)
-        check_non_negative("kl_weight", self.kl_weight)
-        if self.schedule not in SCHEDULES:
-            raise ValueError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
+    def _check_episode_counts(self) -> None:
         check_episode_counts(
             self.initial_episodes,
             self.prior_episodes,
@@ -339,6 +325,14 @@ class PEARL(MetaRLAlgorithm, SAC):
             self.tasks_per_iteration,
             self.train_steps_per_iteration,
         )
+
+    def _check_arguments(self) -> None:
+        super()._check_arguments()
+        check_positive("reward_scale", self.reward_scale)
+        check_non_negative("kl_weight", self.kl_weight)
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
+        self._check_episode_counts()
         if self.prior_episodes + self.posterior_episodes + self.extra_rl_episodes != self.episodes_per_task:
             raise ValueError(
                 "episodes_per_task is prior_episodes + posterior_episodes + extra_rl_episodes for PEARL, got "
