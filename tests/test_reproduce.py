@@ -214,3 +214,20 @@ def test_a_local_ray_instance_binds_to_the_loopback(monkeypatch, tmp_path) -> No
     with pytest.raises(RuntimeError, match="recorded"):
         list(_execute_on_ray([RunSpec("td3", POINT, 0, "smoke")], tmp_path, 1, "local"))
     assert seen["_node_ip_address"] == "127.0.0.1" and seen["include_dashboard"] is False
+
+
+def test_ray_that_starts_no_worker_fails_with_a_clear_error(monkeypatch) -> None:
+    ray = pytest.importorskip("ray")
+    from sb3_dtsinfer.reproduce.execute import _check_ray_starts_workers
+
+    def timing_out_get(*args, timeout: float, **kwargs) -> None:
+        raise ray.exceptions.GetTimeoutError(f"no result in {timeout} s")
+
+    ray.init(num_cpus=1, include_dashboard=False, _node_ip_address="127.0.0.1")
+    try:
+        _check_ray_starts_workers(ray, timeout_s=60)  # a working instance passes
+        monkeypatch.setattr(ray, "get", timing_out_get)
+        with pytest.raises(RuntimeError, match="Ray started no worker within 5 s"):
+            _check_ray_starts_workers(ray, timeout_s=5)
+    finally:
+        ray.shutdown()

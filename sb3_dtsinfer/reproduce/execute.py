@@ -23,6 +23,9 @@ from sb3_dtsinfer.reproduce.plan import EXPLORATION_EPISODES, N_EPISODES, RunSpe
 if TYPE_CHECKING:
     from sb3_dtsinfer.common.evaluation import AdaptationResult
 
+#: seconds a Ray instance may take to run its first task before ``--ray`` gives up with an error
+RAY_WORKER_TIMEOUT_S = 120.0
+
 
 @dataclass(frozen=True)
 class LearningCurve:
@@ -270,6 +273,26 @@ def _execute(specs: Sequence[RunSpec], out: Path, workers: int, ray_address: str
     pool.shutdown()
 
 
+def _worker_ready() -> bool:
+    """A task that does nothing: it finishes once Ray has a worker process running."""
+    return True
+
+
+def _check_ray_starts_workers(ray: Any, timeout_s: float = RAY_WORKER_TIMEOUT_S) -> None:
+    """Raise if Ray cannot run a task within ``timeout_s``, rather than wait on the runs for ever.
+
+    :param ray: the ``ray`` module, initialised
+    :param timeout_s: how long a worker may take to start
+    """
+    try:
+        ray.get(ray.remote(num_cpus=0)(_worker_ready).remote(), timeout=timeout_s)
+    except ray.exceptions.GetTimeoutError as error:
+        raise RuntimeError(
+            f"Ray started no worker within {timeout_s:.0f} s (resources: {ray.cluster_resources()}); "
+            "check its logs under /tmp/ray/session_latest/logs, or run without --ray"
+        ) from error
+
+
 def _execute_on_ray(specs: Sequence[RunSpec], out: Path, workers: int, address: str) -> Iterable[RunResult]:
     """Yield the results of ``specs`` as they finish, each run a Ray task of one CPU.
 
@@ -287,6 +310,7 @@ def _execute_on_ray(specs: Sequence[RunSpec], out: Path, workers: int, address: 
     else:
         ray.init(address=address)
     try:
+        _check_ray_starts_workers(ray)
         task = ray.remote(num_cpus=1, max_retries=0)(execute_run)
         pending = [task.remote(spec, str((out / spec.folder).resolve())) for spec in specs]
         while pending:
