@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import redirect_stdout
 from dataclasses import asdict, dataclass
 from multiprocessing import get_context
@@ -256,21 +255,25 @@ def _execute(specs: Sequence[RunSpec], out: Path, workers: int, ray_address: str
     if ray_address is not None:
         yield from _execute_on_ray(specs, out, workers, ray_address)
         return
-    # a fresh process per run (spawned: no torch state shared with this one)
-    pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"), max_tasks_per_child=1)
+    # a fresh process per run (spawned: no torch state shared with this one). multiprocessing's Pool, not
+    # concurrent.futures: after a Ctrl-C, ProcessPoolExecutor's manager thread can wait for ever on a cancelled
+    # run and keep the interpreter from exiting; Pool.terminate() stops the workers and its threads at once
+    pool = get_context("spawn").Pool(workers, maxtasksperchild=1)
     try:
-        futures = [pool.submit(execute_run, spec, str((out / spec.folder).resolve())) for spec in specs]
-        for future in as_completed(futures):
-            yield future.result()
-    except BaseException:  # Ctrl-C (or a failed run): cancel the queued runs and stop the running ones now
-        workers_running = list((getattr(pool, "_processes", None) or {}).values())
-        pool.shutdown(wait=False, cancel_futures=True)
-        for process in workers_running:
-            process.terminate()
-        for process in workers_running:
-            process.join(timeout=5)
+        jobs = [(spec, str((out / spec.folder).resolve())) for spec in specs]
+        yield from pool.imap_unordered(_execute_job, jobs, chunksize=1)
+    except BaseException:  # Ctrl-C (or a failed run): drop the queued runs and stop the running ones now
+        pool.terminate()
         raise
-    pool.shutdown()
+    else:
+        pool.close()
+    finally:
+        pool.join()
+
+
+def _execute_job(job: tuple[RunSpec, str]) -> RunResult:
+    """:func:`execute_run` on a ``(spec, work_dir)`` pair (the form ``Pool.imap_unordered`` passes)."""
+    return execute_run(*job)
 
 
 def _worker_ready() -> bool:
