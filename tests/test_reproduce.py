@@ -198,6 +198,8 @@ def test_ctrl_c_cancels_queued_runs_and_stops_running_ones(tmp_path) -> None:
     import multiprocessing
 
     assert not [child for child in multiprocessing.active_children() if child.is_alive()], "no worker left running"
+    left = [thread for thread in threading.enumerate() if thread is not threading.main_thread() and not thread.daemon]
+    assert not left, f"threads that would keep the interpreter from exiting: {left}"
 
 
 def test_a_local_ray_instance_binds_to_the_loopback(monkeypatch, tmp_path) -> None:

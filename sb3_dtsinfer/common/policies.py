@@ -13,6 +13,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.type_aliases import Schedule
+from torch import nn
 
 from sb3_dtsinfer.common.task_encoder import TaskEncoder
 
@@ -80,6 +81,26 @@ class TaskLatentPolicyMixin:
                 f"The task latent has {self.task_latent.shape[0]} rows but predict() got {n_observations} observations"
             )
         return self.task_latent.expand(n_observations, -1)
+
+    def mode_switched_networks(self) -> list[nn.Module]:
+        """The networks that :meth:`set_training_mode` switches: as SB3's TD3 and SAC policies, the actor and the
+        critics (the targets stay in evaluation mode), plus Encoder1."""
+        networks = [self.actor, self.critic, self.task_encoder]  # type: ignore[attr-defined]
+        return [network for network in networks if network is not None]
+
+    def set_training_mode(self, mode: bool) -> None:
+        """SB3's switch between training and evaluation mode, as one flag per module of
+        :meth:`mode_switched_networks` (listed once). SB3 switches around every ``predict()`` and ``train()``, and
+        the recursive walk of ``nn.Module.train`` cost about 0.5 ms per env step."""
+        if mode == self.training:  # type: ignore[has-type]
+            return
+        modules = self.__dict__.get("_mode_switched_modules")
+        if modules is None:
+            modules = [module for network in self.mode_switched_networks() for module in network.modules()]
+            self.__dict__["_mode_switched_modules"] = modules
+        for module in modules:
+            module.training = mode
+        self.training = mode
 
     @staticmethod
     def decision_input(obs: th.Tensor, z_c: th.Tensor, z_s: th.Tensor | None = None) -> th.Tensor:

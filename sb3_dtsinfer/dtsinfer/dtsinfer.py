@@ -10,7 +10,6 @@ import torch as th
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
-from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.td3 import TD3
 from torch import nn
 from torch.nn import functional as F
@@ -18,6 +17,7 @@ from torch.nn import functional as F
 from sb3_dtsinfer.common.base_class import MetaRLAlgorithm
 from sb3_dtsinfer.common.buffers import MultiTaskReplayBuffer
 from sb3_dtsinfer.common.checks import check_non_negative, check_positive
+from sb3_dtsinfer.common.updates import fused_polyak_update, step_on_own_gradient
 from sb3_dtsinfer.dtsinfer.meta import MetaParameters, check_blend_arguments
 from sb3_dtsinfer.dtsinfer.policies import DTSInferPolicy, MlpPolicy
 
@@ -313,13 +313,11 @@ class DTSInfer(MetaRLAlgorithm, TD3):
                 actor_loss = -self.critic.q1_forward(actor_input, policy_actions).mean()
                 if self.action_l2 > 0:
                     actor_loss = actor_loss + self.action_l2 * policy_actions.square().mean()
-                self.actor.optimizer.zero_grad()
-                actor_loss.backward()
-                self.actor.optimizer.step()
+                step_on_own_gradient(self.actor.optimizer, actor_loss)  # no critic weight gradients
                 sums["actor_loss"] += actor_loss.detach()
                 n_actor_updates += 1
-                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-                polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+                fused_polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                fused_polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
         self._record_train_logs(sums, dict.fromkeys(sums, gradient_steps) | {"actor_loss": n_actor_updates})
 
     def _critic_side_modules(self) -> list[nn.Module]:

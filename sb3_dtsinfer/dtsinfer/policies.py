@@ -227,13 +227,9 @@ class DTSInferPolicy(TaskLatentPolicyMixin, TD3Policy):
         obs = observation.float()
         return self.actor(self.acting_input(obs, self.acting_task_latent(obs.shape[0]), deterministic))
 
-    def set_training_mode(self, mode: bool) -> None:
-        if mode == self.training:
-            return  # SB3 switches modes around every predict() and train(): skip the walk when nothing changes
-        super().set_training_mode(mode)
-        for module in (self.task_encoder, self.state_vae):
-            if module is not None:
-                module.train(mode)
+    def mode_switched_networks(self) -> list[nn.Module]:
+        """Actor, critics, Encoder1 and the state VAE."""
+        return [*super().mode_switched_networks(), *([] if self.state_vae is None else [self.state_vae])]
 
 
 MlpPolicy = DTSInferPolicy

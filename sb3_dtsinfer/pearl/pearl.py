@@ -29,6 +29,7 @@ from torch.nn import functional as F
 from sb3_dtsinfer.common.base_class import DEFAULT_EPISODE_LENGTH, MetaRLAlgorithm, policy_and_env
 from sb3_dtsinfer.common.buffers import MultiTaskReplayBuffer, TaskBatch
 from sb3_dtsinfer.common.checks import check_non_negative, check_positive
+from sb3_dtsinfer.common.updates import fused_polyak_update, step_on_own_gradient
 from sb3_dtsinfer.pearl.policies import MlpPolicy, PEARLPolicy
 
 #: ``"reference"``: the reference's collect-then-train iterations after initial data on every training task;
@@ -419,11 +420,10 @@ class PEARL(MetaRLAlgorithm, SAC):
             critic_loss = self.critic_loss(batch, self.policy.decision_input(obs, z_c), z_c.detach(), ent_coef)
             self.step_critic_side(critic_loss + self.kl_weight * task_kl)  # the information bottleneck
             actor_loss = self.actor_loss(detached, actions, log_prob, ent_coef)
-            self.actor.optimizer.zero_grad()
-            actor_loss.backward()  # the actor sees a detached z: no gradient reaches the encoder
-            self.actor.optimizer.step()
+            # the actor sees a detached z: no gradient reaches the encoder (nor, here, the critics' weights)
+            step_on_own_gradient(self.actor.optimizer, actor_loss)
             if gradient_step % self.target_update_interval == 0:
-                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                fused_polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
                 polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
             for key, value in zip(keys, (critic_loss, actor_loss, ent_coef.squeeze(), task_kl, z_c_std), strict=True):
                 sums[key] += value.detach()

@@ -110,9 +110,5 @@ class PEARLPolicy(TaskLatentPolicyMixin, SACPolicy):
         obs = observation.float()
         return self.actor(self.decision_input(obs, self.acting_task_latent(obs.shape[0])), deterministic)
 
-    def set_training_mode(self, mode: bool) -> None:
-        super().set_training_mode(mode)
-        self.task_encoder.train(mode)
-
 
 MlpPolicy = PEARLPolicy

@@ -1,7 +1,8 @@
-"""MetaRLAlgorithm: training contexts like acting ones, the inner loops, seeds, fine-tuning, devices."""
+"""MetaRLAlgorithm: training contexts like acting ones, the inner loops, seeds, fine-tuning, devices, logging."""
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
 
 import gymnasium as gym
@@ -198,3 +199,16 @@ def test_rank_one_factors_train_adapt_and_survive_save_load(tiny_kwargs, tmp_pat
     assert loaded.policy.task_encoder.factor == "rank_one"
     for name, tensor in model.policy.state_dict().items():
         th.testing.assert_close(loaded.policy.state_dict()[name], tensor, rtol=0, atol=0)
+
+
+def test_tensorboard_log_writes_events_or_names_the_extra(tiny_kwargs, tmp_path: Path) -> None:
+    """``tensorboard_log`` writes event files with the ``tensorboard`` extra, and without it fails before training
+    with SB3's message (the README names the extra)."""
+    model = DTSInfer(POINT, tensorboard_log=str(tmp_path), **tiny_kwargs(learning_starts=50))
+    if importlib.util.find_spec("tensorboard") is None:
+        with pytest.raises(ImportError, match="tensorboard is not installed"):
+            model.learn(100)
+        assert model.num_timesteps == 0
+        return
+    model.learn(100)
+    assert list(tmp_path.rglob("events.out.tfevents.*"))

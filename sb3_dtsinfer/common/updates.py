@@ -1,0 +1,45 @@
+"""Optimizer and target-network steps of the gradient updates, with the same results as SB3's and less work.
+
+- :func:`step_on_own_gradient`: one optimizer step on the gradient of a loss w.r.t. the optimizer's own parameters
+  only. An actor loss runs through the critic; ``loss.backward()`` also computes the critic's weight gradients,
+  which the next critic step then zeroes unused. Asking autograd for the actor's gradients alone skips those
+  products (the actor's parameters get the same gradients).
+- :func:`fused_polyak_update`: SB3's Polyak update (``target = (1 - tau) target + tau source``, the same two operations)
+  as two fused ``torch._foreach`` calls over all tensors instead of two calls per tensor.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import torch as th
+
+
+def step_on_own_gradient(optimizer: th.optim.Optimizer, loss: th.Tensor) -> None:
+    """``optimizer.zero_grad(); loss.backward(); optimizer.step()`` with gradients computed for the optimizer's
+    parameters only (nothing is accumulated into any other tensor's ``.grad``).
+
+    :param optimizer: the optimizer to step
+    :param loss: a scalar loss that depends on every trainable parameter of ``optimizer``
+    """
+    parameters = [p for group in optimizer.param_groups for p in group["params"] if p.requires_grad]
+    gradients = th.autograd.grad(loss, parameters)
+    for parameter, gradient in zip(parameters, gradients, strict=True):
+        parameter.grad = gradient
+    optimizer.step()
+
+
+def fused_polyak_update(params: Iterable[th.Tensor], target_params: Iterable[th.Tensor], tau: float) -> None:
+    """``target = (1 - tau) * target + tau * param`` for every pair, in two fused calls (as SB3's ``polyak_update``,
+    which it replaces for floating-point parameters).
+
+    :param params: the source parameters
+    :param target_params: the target parameters (updated in place), in the same order
+    :param tau: the update rate (1: copy)
+    """
+    sources, targets = list(params), list(target_params)
+    if len(sources) != len(targets):
+        raise ValueError(f"fused_polyak_update got {len(sources)} parameters for {len(targets)} targets")
+    with th.no_grad():
+        th._foreach_mul_(targets, 1.0 - tau)
+        th._foreach_add_(targets, sources, alpha=tau)

@@ -1,0 +1,89 @@
+"""The fast update steps compute what SB3's plain steps compute."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch as th
+from stable_baselines3.common.utils import polyak_update
+from torch import nn
+
+import sb3_dtsinfer.dtsinfer.dtsinfer as dtsinfer_module
+import sb3_dtsinfer.pearl.pearl as pearl_module
+from sb3_dtsinfer import PEARL, DTSInfer
+from sb3_dtsinfer.common.policies import TaskLatentPolicyMixin
+from sb3_dtsinfer.common.updates import fused_polyak_update, step_on_own_gradient
+
+POINT = "MultiTaskPointNav-v0"
+
+
+def backward_step(optimizer: th.optim.Optimizer, loss: th.Tensor) -> None:
+    """The plain step that :func:`step_on_own_gradient` replaces."""
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+
+
+def walking_set_training_mode(self, mode: bool) -> None:
+    """The plain switch (``nn.Module.train`` on every network) that the policies' flag loop replaces."""
+    for network in self.mode_switched_networks():
+        network.train(mode)
+    self.training = mode
+
+
+def test_fused_polyak_update_equals_sb3s() -> None:
+    th.manual_seed(0)
+    sources = [th.randn(4, 3), th.randn(3)]
+    targets = [th.randn(4, 3), th.randn(3)]
+    expected = [target.clone() for target in targets]
+    polyak_update(sources, expected, 0.005)
+    fused_polyak_update(sources, targets, 0.005)
+    for target, reference in zip(targets, expected, strict=True):
+        assert th.equal(target, reference)
+    with pytest.raises(ValueError, match="2 parameters for 1 targets"):
+        fused_polyak_update(sources, targets[:1], 0.5)
+
+
+def test_step_on_own_gradient_steps_its_parameters_only() -> None:
+    th.manual_seed(0)
+    actor, critic = nn.Linear(3, 2), nn.Linear(5, 1)
+    reference_actor, initial = copy.deepcopy(actor), copy.deepcopy(actor)
+    inputs = th.randn(8, 3)
+
+    def loss_of(network: nn.Module) -> th.Tensor:
+        return -critic(th.cat([inputs, network(inputs)], dim=1)).mean()
+
+    reference_optimizer = th.optim.Adam(reference_actor.parameters(), lr=0.1)
+    backward_step(reference_optimizer, loss_of(reference_actor))
+    critic.zero_grad(set_to_none=True)
+    step_on_own_gradient(th.optim.Adam(actor.parameters(), lr=0.1), loss_of(actor))
+    networks = (actor, reference_actor, initial)
+    for parameter, reference, start in zip(*(network.parameters() for network in networks), strict=True):
+        assert th.allclose(parameter, reference, atol=1e-7) and not th.allclose(parameter, start)
+    assert all(parameter.grad is None for parameter in critic.parameters()), "no gradient for the critic"
+
+
+@pytest.mark.parametrize("algo", [DTSInfer, PEARL])
+def test_gradient_steps_equal_the_plain_eager_ones(algo, tiny_kwargs, tiny_pearl_kwargs, monkeypatch) -> None:
+    """Gradient steps of the fast path and of the plain steps (SB3's Polyak update, ``loss.backward()`` into every
+    network, ``nn.Module.train``) from the same parameters, buffer and random streams end at the same parameters."""
+    kwargs = tiny_kwargs(learning_starts=100) if algo is DTSInfer else tiny_pearl_kwargs(learning_starts=100)
+    model = algo(POINT, **kwargs)
+    model.learn(300)
+    reference = copy.deepcopy(model)
+    before = {key: value.clone() for key, value in model.policy.state_dict().items()}
+    th.manual_seed(1)
+    model.train(4, model.batch_size)
+    module = dtsinfer_module if algo is DTSInfer else pearl_module
+    monkeypatch.setattr(module, "fused_polyak_update", polyak_update)
+    monkeypatch.setattr(module, "step_on_own_gradient", backward_step)
+    monkeypatch.setattr(TaskLatentPolicyMixin, "set_training_mode", walking_set_training_mode)
+    th.manual_seed(1)
+    reference.train(4, reference.batch_size)
+    fast, plain = model.policy.state_dict(), reference.policy.state_dict()
+    assert fast.keys() == plain.keys()
+    for key, value in fast.items():
+        assert th.allclose(value, plain[key], atol=1e-5, rtol=0), key
+    moved = [key for key, value in fast.items() if not th.equal(value, before[key])]
+    assert any(key.startswith("actor.") for key in moved) and any(key.startswith("critic_target.") for key in moved)
