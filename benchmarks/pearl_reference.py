@@ -12,6 +12,10 @@ Variants (``sb3_dtsinfer.PEARL``, one torch thread; on PointNav the nets of the 
 - ``reference_default_counts``: the same with the visits of the reference's ``default.py`` (400 prior + 400 extra RL
   steps: 2 + 2 episodes), so that each visit has one episode on a posterior sample (point-robot's 200 + 200 steps
   are one episode each here, and each phase starts on a prior sample);
+- ``reference_context_256``: the defaults with a context batch of 256 transitions per task (more than one 200-step
+  PointNav episode), so that the training posteriors are as narrow as the acting ones after 1-2 episodes
+  (point-robot's 64 matches its 20-step trajectories, not these);
+- ``reference_kl_sixteenth``: the defaults with ``kl_weight=0.1 / 16``: the summed KL as strong as the old mean KL;
 - ``before``: the settings before the issue, through today's options: the interleaved schedule (one gradient step
   per env step after a 10k-step random warm-up), 16 transitions per task (256 per gradient step), visits of 2 prior
   and 3 extra RL episodes, context batch 100, and ``kl_weight=0.0125``: the old loss ``0.5 * critic + 0.1 *
@@ -42,6 +46,8 @@ POINT = "MultiTaskPointNav-v0"
 VARIANTS: dict[str, dict[str, Any]] = {
     "reference": {},
     "reference_default_counts": {"prior_episodes": 2, "extra_rl_episodes": 2},
+    "reference_context_256": {"context_batch_size": 256},
+    "reference_kl_sixteenth": {"kl_weight": 0.1 / 16},
     "before": {
         "schedule": "interleaved",
         "batch_size": 16,
@@ -59,7 +65,7 @@ def variant_kwargs(variant: str, env_id: str, initial_episodes: int | None) -> d
     kwargs = dict(VARIANTS[variant])
     if env_id == POINT:
         kwargs["policy_kwargs"] = {"net_arch": [128, 128], "task_encoder_arch": [128, 128]}
-        kwargs.setdefault("context_batch_size", 64)
+        kwargs.setdefault("context_batch_size", 64)  # point-robot's
     if initial_episodes is not None and kwargs.get("schedule", "reference") == "reference":
         kwargs["initial_episodes"] = initial_episodes
     return kwargs

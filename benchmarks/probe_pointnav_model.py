@@ -1,6 +1,6 @@
 """Meta-test probes of saved PointNav models: does the agent infer the goal, and does it act on it?
 
-Usage: ``python benchmarks/probe_pointnav_model.py MODEL.zip [MODEL.zip ...] [--out probes.json]``
+Usage: ``python benchmarks/probe_pointnav_model.py MODEL.zip [MODEL.zip ...] [--algo pearl] [--out probes.json]``
 
 For each model, on the env's 20 test goals:
 
@@ -8,7 +8,8 @@ For each model, on the env's 20 test goals:
   episodes from the prior), acting on posterior samples (PEARL) or on the posterior mean;
 - ``goal_r2``: :func:`~sb3_dtsinfer.common.evaluation.task_readout_r2` of the final posterior means (mean acting);
 - ``critic_cos`` / ``actor_cos`` / ``critic_cos_prior_z``: the direction probe of ``encoder_signal.py`` with those
-  posteriors (cosine between the direction to the goal and the critic's best action / the actor's action);
+  posteriors (cosine between the direction to the goal and the critic's best action / the actor's action; DTSInfer
+  only, ``None`` for PEARL);
 - ``random_context_return`` / ``random_context_goal_r2``: acting deterministically for one episode on the posterior
   mean over 32 transitions of a random-action episode of the goal (an agent that uses ``z_c`` gets near the
   oracle's -6 here), and the read-out of those posteriors.
@@ -31,6 +32,7 @@ from encoder_signal import direction_alignment, random_action_posteriors
 import sb3_dtsinfer  # noqa: F401  (registers the envs)
 from sb3_dtsinfer import DTSInfer, evaluate_adaptation
 from sb3_dtsinfer.common.evaluation import task_readout_r2
+from sb3_dtsinfer.registry import ALGORITHMS
 
 ENV_ID = "MultiTaskPointNav-v0"
 
@@ -59,8 +61,10 @@ def probe(model: DTSInfer, seed: int = 0) -> dict[str, object]:
     sampled = evaluate_adaptation(model, env, n_episodes=3, tasks=tasks, sample_latent=True)
     mean = evaluate_adaptation(model, env, n_episodes=3, tasks=tasks, sample_latent=False)
     latents = th.as_tensor(mean.latents[0], dtype=th.float32)
-    critic_cos, actor_cos = direction_alignment(model, latents, goals)
-    critic_cos_prior, _ = direction_alignment(model, th.zeros_like(latents), goals)
+    directions: dict[str, float | None] = dict.fromkeys(("critic_cos", "actor_cos", "critic_cos_prior_z"))
+    if isinstance(model, DTSInfer):  # the direction probe reads TD3's deterministic actor
+        directions["critic_cos"], directions["actor_cos"] = direction_alignment(model, latents, goals)
+        directions["critic_cos_prior_z"], _ = direction_alignment(model, th.zeros_like(latents), goals)
     random_latents = random_action_posteriors(model, tasks, seed)
     random_returns = [
         episode_return_on_latent(model, env, task, latent) for task, latent in zip(tasks, random_latents, strict=True)
@@ -69,9 +73,7 @@ def probe(model: DTSInfer, seed: int = 0) -> dict[str, object]:
         "adaptation_sampled": np.round(sampled.mean, 2).tolist(),
         "adaptation_mean": np.round(mean.mean, 2).tolist(),
         "goal_r2": round(task_readout_r2(mean.latents[0], goals.numpy()), 3),
-        "critic_cos": round(critic_cos, 3),
-        "actor_cos": round(actor_cos, 3),
-        "critic_cos_prior_z": round(critic_cos_prior, 3),
+        **{key: None if value is None else round(value, 3) for key, value in directions.items()},
         "random_context_return": round(float(np.mean(random_returns)), 2),
         "random_context_goal_r2": round(task_readout_r2(random_latents.cpu().numpy(), goals.numpy()), 3),
     }
@@ -80,13 +82,14 @@ def probe(model: DTSInfer, seed: int = 0) -> dict[str, object]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("models", nargs="+", type=Path)
+    parser.add_argument("--algo", default="dtsinfer", choices=["dtsinfer", "pearl"], help="the models' algorithm")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None, help="write the probes as JSON")
     args = parser.parse_args()
     th.set_num_threads(1)
     probes = {}
     for path in args.models:
-        probes[str(path)] = probe(DTSInfer.load(path, device="cpu"), args.seed)
+        probes[str(path)] = probe(ALGORITHMS[args.algo].load(path, device="cpu"), args.seed)
         print(json.dumps({"model": str(path), **probes[str(path)]}), flush=True)
     if args.out is not None:
         args.out.write_text(json.dumps(probes, indent=1))

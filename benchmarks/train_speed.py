@@ -1,7 +1,7 @@
 """Env-steps/s of DTSInfer and of plain SB3 TD3 with the same nets, alternating in one run.
 
 Usage: ``python benchmarks/train_speed.py [--env MultiTaskCheetahVel-v0] [--steps 2000] [--rounds 3] [--device cpu]
-[--layer-norm] [--out FILE]``
+[--layer-norm] [--precision bf16] [--out FILE]``
 
 Both use actor/critic nets 400-300, batch 256 and one gradient step per env step; DTSInfer additionally runs its task
 encoder, state VAE and meta-blending with its defaults (the decision networks are then exactly TD3's;
@@ -32,7 +32,9 @@ from sb3_dtsinfer import DTSInfer
 NET_ARCH = [400, 300]
 
 
-def make(algo: str, env_id: str, warmup: int, device: str, seed: int, layer_norm: bool = False) -> Any:
+def make(
+    algo: str, env_id: str, warmup: int, device: str, seed: int, layer_norm: bool = False, precision: str = "float32"
+) -> Any:
     common = {"batch_size": 256, "learning_starts": warmup, "train_freq": 1, "gradient_steps": 1, "seed": seed}
     common |= {"device": device, "policy_kwargs": {"net_arch": NET_ARCH}}
     if algo == "td3":
@@ -42,14 +44,21 @@ def make(algo: str, env_id: str, warmup: int, device: str, seed: int, layer_norm
         )
         return model
     common["policy_kwargs"]["layer_norm"] = layer_norm
-    return DTSInfer(env_id, **common)
+    return DTSInfer(env_id, precision=precision, **common)
 
 
 def steps_per_second(
-    algo: str, env_id: str, steps: int, warmup: int, device: str, seed: int, layer_norm: bool = False
+    algo: str,
+    env_id: str,
+    steps: int,
+    warmup: int,
+    device: str,
+    seed: int,
+    layer_norm: bool = False,
+    precision: str = "float32",
 ) -> float:
     """Train a fresh model through the warm-up, then time ``steps`` training steps."""
-    model = make(algo, env_id, warmup, device, seed, layer_norm)
+    model = make(algo, env_id, warmup, device, seed, layer_norm, precision)
     model.learn(warmup)
     if device.startswith("cuda"):
         th.cuda.synchronize()
@@ -94,6 +103,7 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     parser.add_argument("--layer-norm", action="store_true", help="DTSInfer with layer norm in actor and critics")
+    parser.add_argument("--precision", default="float32", choices=["float32", "bf16"], help="DTSInfer's precision")
     parser.add_argument("--out", type=Path, default=Path(__file__).with_name("train_speed.json"))
     args = parser.parse_args()
     if args.threads:
@@ -101,7 +111,9 @@ def main() -> None:
     rates: dict[str, list[float]] = {"td3": [], "dtsinfer": []}
     for round_index in range(args.rounds):
         for algo in rates:
-            rate = steps_per_second(algo, args.env, args.steps, args.warmup, args.device, round_index, args.layer_norm)
+            rate = steps_per_second(
+                algo, args.env, args.steps, args.warmup, args.device, round_index, args.layer_norm, args.precision
+            )
             rates[algo].append(rate)
             print(f"round {round_index}: {algo:<9} {rates[algo][-1]:8.1f} steps/s", flush=True)
     medians = {algo: float(np.median(values)) for algo, values in rates.items()}
@@ -120,6 +132,7 @@ def main() -> None:
         "machine": platform.platform(),
         "steps": args.steps,
         "dtsinfer_layer_norm": args.layer_norm,
+        "dtsinfer_precision": args.precision,
         "rates": rates,
         "median_steps_per_s": medians,
         "ratio_dtsinfer_over_td3": round(ratio, 3),

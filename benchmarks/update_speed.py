@@ -1,5 +1,5 @@
 """Milliseconds per DTSInfer gradient step (``model.train``) on Cheetah-Vel, in the variants the throughput issue
-names: eager float32 (the default), bfloat16 autocast around the step, and the networks compiled with
+names: eager float32 (the default), ``precision="bf16"`` (bfloat16 autocast), and the networks compiled with
 ``torch.compile``; plus the operators that take the eager step's time (``torch.profiler``).
 
 Usage: ``python benchmarks/update_speed.py [--steps 200] [--rounds 3] [--out FILE]``
@@ -15,7 +15,6 @@ import argparse
 import json
 import time
 from collections.abc import Callable
-from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -34,28 +33,27 @@ def compile_networks(model: Any) -> None:
     policy.task_encoder.net.forward = th.compile(policy.task_encoder.net.forward)
 
 
-VARIANTS: dict[str, tuple[Callable[[Any], None], Callable[[], Any]]] = {
-    "eager_float32": (lambda model: None, nullcontext),
-    "bf16_autocast": (lambda model: None, lambda: th.autocast("cpu", dtype=th.bfloat16)),
-    "compiled_networks": (compile_networks, nullcontext),
+#: ``(precision, preparation)`` of each variant
+VARIANTS: dict[str, tuple[str, Callable[[Any], None]]] = {
+    "eager_float32": ("float32", lambda model: None),
+    "bf16": ("bf16", lambda model: None),
+    "compiled_networks": ("float32", compile_networks),
 }
 
 
 def milliseconds_per_step(variant: str, env_id: str, warmup: int, steps: int, rounds: int) -> tuple[float, float]:
     """``(median ms per gradient step, seconds of the untimed first steps)`` of one variant."""
-    prepare, context = VARIANTS[variant]
-    model = make("dtsinfer", env_id, warmup, "cpu", 0)
+    precision, prepare = VARIANTS[variant]
+    model = make("dtsinfer", env_id, warmup, "cpu", 0, precision=precision)
     model.learn(warmup + 10)
     prepare(model)
     start = time.perf_counter()
-    with context():
-        model.train(20, model.batch_size)
+    model.train(20, model.batch_size)
     first_seconds = time.perf_counter() - start
     times = []
     for _ in range(rounds):
         start = time.perf_counter()
-        with context():
-            model.train(steps, model.batch_size)
+        model.train(steps, model.batch_size)
         times.append((time.perf_counter() - start) / steps * 1e3)
     return float(np.median(times)), first_seconds
 

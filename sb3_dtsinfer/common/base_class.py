@@ -19,10 +19,11 @@ shared state lives in; splitting it would bring back mixins that a subclass must
 from __future__ import annotations
 
 import copy
+import functools
 import io
 import pathlib
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from typing import Any, TypeVar
 
 import gymnasium as gym
@@ -60,6 +61,9 @@ CONTEXT_SAMPLINGS = ("visit", "uniform")
 #: Which tasks a gradient step trains on: ``"multitask"`` random tasks with data, ``"paper"`` the tasks being
 #: visited (Algorithm 1's inner loop on ``B_Tj`` of the visited task).
 INNER_LOOPS = ("multitask", "paper")
+#: Arithmetic of the gradient steps: ``"float32"``, or ``"bf16"``: bfloat16 autocast (matrix products in bfloat16;
+#: parameters, optimizer states, losses and the posteriors' algebra in float32).
+PRECISIONS = ("float32", "bf16")
 SelfMetaRLAlgorithm = TypeVar("SelfMetaRLAlgorithm", bound="MetaRLAlgorithm")
 
 
@@ -95,6 +99,23 @@ def check_meta_arguments(
         raise ValueError(f"batch_size ({batch_size}) must be >= task_batch_size ({task_batch_size})")
 
 
+def check_precision(precision: str) -> None:
+    """``ValueError`` unless ``precision`` is one of :data:`PRECISIONS`."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+
+
+def in_train_precision(train: Callable[..., None]) -> Callable[..., None]:
+    """Run an algorithm's ``train`` inside its :meth:`MetaRLAlgorithm.train_precision` context."""
+
+    @functools.wraps(train)
+    def train_in_precision(self: MetaRLAlgorithm, *args: Any, **kwargs: Any) -> None:
+        with self.train_precision():
+            train(self, *args, **kwargs)
+
+    return train_in_precision
+
+
 def policy_and_env(policy: Any, env: Any, policy_aliases: dict[str, Any]) -> tuple[Any, Any]:
     """``Algo("EnvId-v0")`` and ``Algo(env)`` mean ``Algo("MlpPolicy", env)``."""
     if env is None and (
@@ -119,6 +140,7 @@ class MetaRLAlgorithm:
     :param inner_loop: which tasks a gradient step trains on (:data:`INNER_LOOPS`)
     :param require_tasks: ``ValueError`` unless the env has the task API
     :param replay_buffer_class: must be ``None`` or :class:`MultiTaskReplayBuffer`
+    :param precision: arithmetic of the gradient steps (:data:`PRECISIONS`)
     :param _init_setup_model: build the networks now
     :param algorithm_kwargs: the SB3 algorithm's own arguments
     """
@@ -150,10 +172,12 @@ class MetaRLAlgorithm:
         context_sampling: str = "uniform",
         inner_loop: str = "multitask",
         replay_buffer_class: type | None = None,
+        precision: str = "float32",
         _init_setup_model: bool = True,
         **algorithm_kwargs: Any,
     ) -> None:
         policy, env = policy_and_env(policy, env, self.policy_aliases)
+        check_precision(precision)
         name = type(self).__name__
         if replay_buffer_class not in (None, MultiTaskReplayBuffer):
             raise ValueError(f"{name} needs MultiTaskReplayBuffer (per-task buffers), got {replay_buffer_class}")
@@ -180,6 +204,7 @@ class MetaRLAlgorithm:
         self.context_batch_size = int(context_batch_size)
         self.context_sampling = context_sampling
         self.inner_loop = inner_loop
+        self.precision = precision
         self.episode_length = episode_length_of(self.env) or DEFAULT_EPISODE_LENGTH
         self.context_capacity = int(context_capacity or self.episodes_per_task * self.episode_length)
         #: training tasks (``None``: a single-task env without the task API)
@@ -208,6 +233,13 @@ class MetaRLAlgorithm:
                 raise ValueError(f"{name} must lie in [0, 1], got {value}")
         if not callable(self.learning_rate):  # type: ignore[attr-defined]
             check_non_negative("learning_rate", self.learning_rate)  # type: ignore[attr-defined] (0: the Zoo's enjoy)
+        check_precision(self.precision)
+
+    def train_precision(self) -> AbstractContextManager:
+        """The context of the gradient steps: nothing in float32, bfloat16 autocast with ``precision="bf16"``."""
+        if self.precision == "bf16":
+            return th.autocast(device_type=self.device.type, dtype=th.bfloat16)
+        return nullcontext()
 
     def _check_buffer_size(self) -> None:
         """``ValueError`` unless every task's share of ``buffer_size`` holds one task's share of a batch (checked by

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Callable
 
 import torch as th
 from gymnasium import spaces
@@ -84,19 +85,25 @@ class BatchedCritic(BaseModel):
 
     def forward(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
         hidden = self._q_input(obs, actions).unsqueeze(0).expand(self.n_critics, -1, -1)
-        last = len(self.weights) - 1
-        for layer, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
-            hidden = th.baddbmm(bias, hidden, weight)
-            if layer < last:
-                hidden = self._hidden_activation(hidden, layer)
-        return tuple(hidden.unbind(0))
+        for layer, (weight, bias) in enumerate(zip(self.weights[:-1], self.biases[:-1], strict=True)):
+            hidden = self._hidden_activation(th.baddbmm(bias, hidden, weight), layer)
+        return tuple(_float32_output(th.baddbmm, self.biases[-1], hidden, self.weights[-1]).unbind(0))
 
     def q1_forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """Q-value of the first critic only (used by the actor loss)."""
         hidden = self._q_input(obs, actions)
-        last = len(self.weights) - 1
-        for layer, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
-            hidden = th.addmm(bias[0], hidden, weight[0])
-            if layer < last:
-                hidden = self._hidden_activation(hidden, layer, critic=0)
-        return hidden
+        for layer, (weight, bias) in enumerate(zip(self.weights[:-1], self.biases[:-1], strict=True)):
+            hidden = self._hidden_activation(th.addmm(bias[0], hidden, weight[0]), layer, critic=0)
+        return _float32_output(th.addmm, self.biases[-1][0], hidden, self.weights[-1][0])
+
+
+def _float32_output(
+    product: Callable[..., th.Tensor], bias: th.Tensor, hidden: th.Tensor, weight: th.Tensor
+) -> th.Tensor:
+    """The output layer ``product(bias, hidden, weight)`` in float32 also under bfloat16 autocast: Q-values of
+    about 100 have a resolution of 0.5 in bfloat16, coarser than the TD errors the critic learns from."""
+    device_type = hidden.device.type
+    if not th.is_autocast_enabled(device_type):
+        return product(bias, hidden, weight)
+    with th.autocast(device_type, enabled=False):
+        return product(bias, hidden.float(), weight)

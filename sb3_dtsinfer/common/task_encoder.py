@@ -106,7 +106,7 @@ class TaskEncoder(nn.Module):
 
     def _factors(self, context: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """As :meth:`forward`, with the precisions of diagonal factors as their diagonals ``(..., latent_dim)``."""
-        out = self.net(context)
+        out = self.net(context).float()  # the posterior's algebra in float32, also under bfloat16 autocast
         if self.factor == "diagonal":
             mean, raw_variance = out.split(self.latent_dim, dim=-1)
             precision = 1.0 / F.softplus(raw_variance).clamp_min(MIN_FACTOR_VARIANCE)

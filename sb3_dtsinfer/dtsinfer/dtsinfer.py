@@ -14,7 +14,7 @@ from stable_baselines3.td3 import TD3
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_dtsinfer.common.base_class import MetaRLAlgorithm
+from sb3_dtsinfer.common.base_class import MetaRLAlgorithm, in_train_precision
 from sb3_dtsinfer.common.buffers import MultiTaskReplayBuffer
 from sb3_dtsinfer.common.checks import check_non_negative, check_positive
 from sb3_dtsinfer.common.updates import fused_polyak_update, step_on_own_gradient
@@ -99,6 +99,9 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         ``"paper"``: on the task being visited only (Algorithm 1: the inner loop of task ``j`` samples ``B_Tj``
         and ``B_C`` of task ``j``; with several envs, the tasks they visit), the parameters it reaches enter the
         blend of eqs. 5-8 at the visit's end
+    :param precision: arithmetic of the gradient steps: ``"float32"`` (default), or ``"bf16"``: bfloat16 autocast
+        (matrix products in bfloat16 on CPUs with AVX-512 BF16 / AMX and on GPUs; parameters, optimizer states, losses
+        and the posteriors' algebra stay float32). ``benchmarks/update_speed.py`` measures its speed
     :param episodes_per_task: episodes of one task's inner training before moving to another task. With 2 (default)
         and ``context_update="episode"`` each visit acts once on a prior sample and once on the posterior of the
         first episode, PEARL's protocol
@@ -152,6 +155,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         context_update: str = "episode",
         context_sampling: str = "visit",
         inner_loop: str = "multitask",
+        precision: str = "float32",
         episodes_per_task: int = 2,
         meta_tau: float = 0.5,
         meta_tasks_per_blend: int = 1,
@@ -187,6 +191,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
             require_tasks=use_task_inference,
             context_sampling=context_sampling,
             inner_loop=inner_loop,
+            precision=precision,
             replay_buffer_class=replay_buffer_class,
             _init_setup_model=_init_setup_model,
             learning_rate=learning_rate,
@@ -268,6 +273,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         self.logger.record("meta/n_blends", int(self.meta_parameters.n_recorded))
 
     # ----- training ------------------------------------------------------------------------------------------------
+    @in_train_precision
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rate(self._optimizers())

@@ -43,7 +43,7 @@ class StateVAE(nn.Module):
 
     def encode(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Mean and variance of ``q(z_s | s)``."""
-        mean, raw_variance = self.encoder(obs).split(self.latent_dim, dim=-1)
+        mean, raw_variance = self.encoder(obs).float().split(self.latent_dim, dim=-1)  # float32 under autocast
         return mean, F.softplus(raw_variance) + MIN_STATE_VARIANCE
 
     def latent(self, obs: th.Tensor, deterministic: bool) -> th.Tensor:
@@ -59,7 +59,7 @@ class StateVAE(nn.Module):
         """
         mean, variance = self.encode(obs)
         z_s = mean + variance.sqrt() * th.randn_like(mean)
-        reconstruction = 0.5 * (self.decoder(z_s) - obs).square().sum(dim=-1).mean()
+        reconstruction = 0.5 * (self.decoder(z_s).float() - obs).square().sum(dim=-1).mean()
         return kl_to_standard_normal(mean, variance).mean(), reconstruction, z_s
 
 

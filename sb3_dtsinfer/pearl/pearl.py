@@ -26,7 +26,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.sac import SAC
 from torch.nn import functional as F
 
-from sb3_dtsinfer.common.base_class import DEFAULT_EPISODE_LENGTH, MetaRLAlgorithm, policy_and_env
+from sb3_dtsinfer.common.base_class import DEFAULT_EPISODE_LENGTH, MetaRLAlgorithm, in_train_precision, policy_and_env
 from sb3_dtsinfer.common.buffers import MultiTaskReplayBuffer, TaskBatch
 from sb3_dtsinfer.common.checks import check_non_negative, check_positive
 from sb3_dtsinfer.common.updates import fused_polyak_update, step_on_own_gradient
@@ -176,6 +176,8 @@ class PEARL(MetaRLAlgorithm, SAC):
     :param context_capacity: transitions kept per task in its encoder buffer (``None``: a whole visit)
     :param context_sampling: ``"uniform"`` (PEARL's reference): ``context_batch_size`` transitions of the encoder
         buffer with replacement; ``"visit"``: as DTSInfer's default (see :class:`~sb3_dtsinfer.DTSInfer`)
+    :param precision: arithmetic of the gradient steps: ``"float32"`` (default) or ``"bf16"`` (bfloat16 autocast,
+        see :class:`~sb3_dtsinfer.DTSInfer`)
     :param schedule: the collection and training schedule (:data:`SCHEDULES`)
     :param initial_episodes: reference schedule: episodes per training task before training (default: the env
         family's ``initial_steps``, :data:`REFERENCE_SCHEDULES`, in episodes)
@@ -224,6 +226,7 @@ class PEARL(MetaRLAlgorithm, SAC):
         context_batch_size: int = 100,
         context_capacity: int | None = None,
         context_sampling: str = "uniform",
+        precision: str = "float32",
         schedule: str = "reference",
         initial_episodes: int | None = None,
         prior_episodes: int | None = None,
@@ -286,6 +289,7 @@ class PEARL(MetaRLAlgorithm, SAC):
             context_capacity=context_capacity,
             require_tasks=True,
             context_sampling=context_sampling,
+            precision=precision,
             _init_setup_model=False,
             learning_rate=learning_rate,
             buffer_size=buffer_size,
@@ -404,6 +408,7 @@ class PEARL(MetaRLAlgorithm, SAC):
         optimizers = super()._optimizers()
         return optimizers if self.ent_coef_optimizer is None else [*optimizers, self.ent_coef_optimizer]
 
+    @in_train_precision
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rate(self._optimizers())

@@ -212,3 +212,28 @@ def test_tensorboard_log_writes_events_or_names_the_extra(tiny_kwargs, tmp_path:
         return
     model.learn(100)
     assert list(tmp_path.rglob("events.out.tfevents.*"))
+
+
+def test_bf16_precision_autocasts_the_products_and_keeps_float32_where_it_matters(tiny_kwargs, tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="precision must be one of"):
+        DTSInfer(POINT, precision="fp16", **tiny_kwargs())
+    model = DTSInfer(POINT, precision="bf16", **tiny_kwargs(learning_starts=100))
+    seen: set[th.dtype] = set()
+    model.actor.register_forward_hook(lambda module, inputs, output: seen.add(output.dtype))
+    model.learn(300)
+    assert seen == {th.float32, th.bfloat16}, "acting in float32, gradient steps in bfloat16"
+    obs = th.randn(4, model.policy.decision_dim)
+    actions = th.zeros(4, 2)
+    with model.train_precision():
+        assert model.actor(obs).dtype == th.bfloat16, "autocast is on in the gradient steps"
+        assert all(q.dtype == th.float32 for q in model.critic(obs, actions)), "Q-values stay float32"
+        assert model.critic.q1_forward(obs, actions).dtype == th.float32
+        precision, _ = model.policy.task_encoder(th.randn(3, model.policy.task_encoder.context_dim))
+        assert precision.dtype == th.float32, "the posterior's algebra stays float32"
+    assert model.actor(obs).dtype == th.float32, "acting is float32"
+    parameters = [p for p in model.policy.parameters()]
+    assert all(p.dtype == th.float32 and th.isfinite(p).all() for p in parameters)
+    model.save(tmp_path / "bf16")
+    assert DTSInfer.load(tmp_path / "bf16").precision == "bf16"
+    with pytest.raises(ValueError, match="precision must be one of"):
+        DTSInfer.load(tmp_path / "bf16", precision="half")
