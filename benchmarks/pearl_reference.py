@@ -16,6 +16,8 @@ Variants (``sb3_dtsinfer.PEARL``, one torch thread; on PointNav the nets of the 
   PointNav episode), so that the training posteriors are as narrow as the acting ones after 1-2 episodes
   (point-robot's 64 matches its 20-step trajectories, not these);
 - ``reference_kl_sixteenth``: the defaults with ``kl_weight=0.1 / 16``: the summed KL as strong as the old mean KL;
+- ``reference_visit_context``: the defaults with ``context_sampling="visit"``: each training posterior is that of the
+  first whole episodes of the task's visit, as the agent acts on them (DTSInfer's default);
 - ``before``: the settings before the issue, through today's options: the interleaved schedule (one gradient step
   per env step after a 10k-step random warm-up), 16 transitions per task (256 per gradient step), visits of 2 prior
   and 3 extra RL episodes, context batch 100, and ``kl_weight=0.0125``: the old loss ``0.5 * critic + 0.1 *
@@ -48,6 +50,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "reference_default_counts": {"prior_episodes": 2, "extra_rl_episodes": 2},
     "reference_context_256": {"context_batch_size": 256},
     "reference_kl_sixteenth": {"kl_weight": 0.1 / 16},
+    "reference_visit_context": {"context_sampling": "visit"},
     "before": {
         "schedule": "interleaved",
         "batch_size": 16,
