@@ -85,16 +85,18 @@ class BatchedCritic(BaseModel):
 
     def forward(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
         hidden = self._q_input(obs, actions).unsqueeze(0).expand(self.n_critics, -1, -1)
-        for layer, (weight, bias) in enumerate(zip(self.weights[:-1], self.biases[:-1], strict=True)):
-            hidden = self._hidden_activation(th.baddbmm(bias, hidden, weight), layer)
-        return tuple(_float32_output(th.baddbmm, self.biases[-1], hidden, self.weights[-1]).unbind(0))
+        *hidden_layers, (weight, bias) = zip(self.weights, self.biases, strict=True)
+        for layer, (hidden_weight, hidden_bias) in enumerate(hidden_layers):
+            hidden = self._hidden_activation(th.baddbmm(hidden_bias, hidden, hidden_weight), layer)
+        return tuple(_float32_output(th.baddbmm, bias, hidden, weight).unbind(0))
 
     def q1_forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """Q-value of the first critic only (used by the actor loss)."""
         hidden = self._q_input(obs, actions)
-        for layer, (weight, bias) in enumerate(zip(self.weights[:-1], self.biases[:-1], strict=True)):
-            hidden = self._hidden_activation(th.addmm(bias[0], hidden, weight[0]), layer, critic=0)
-        return _float32_output(th.addmm, self.biases[-1][0], hidden, self.weights[-1][0])
+        *hidden_layers, (weight, bias) = zip(self.weights, self.biases, strict=True)
+        for layer, (hidden_weight, hidden_bias) in enumerate(hidden_layers):
+            hidden = self._hidden_activation(th.addmm(hidden_bias[0], hidden, hidden_weight[0]), layer, critic=0)
+        return _float32_output(th.addmm, bias[0], hidden, weight[0])
 
 
 def _float32_output(
