@@ -11,6 +11,8 @@ Variants (DTSInfer on ``MultiTaskPointNav-v0``, nets 128-128, one torch thread, 
 - ``uniform``: ``context_sampling="uniform"`` (training contexts as before the fidelity issue);
 - ``rank_one``: Encoder1 with rank-one factors (``policy_kwargs={"task_factor": "rank_one"}``);
 - ``rank_one_no_prior``: the same with ``use_meta_prior=False``;
+- ``rank_one_step``: rank-one factors with ``context_update="step"`` (the posterior re-inferred after every
+  transition, the paper's ``z_ct``), so that the first episode can turn toward the goal while it runs;
 - ``bf16``: the defaults with ``precision="bf16"`` (bfloat16 autocast in the gradient steps), against ``default``;
 - ``oracle``: the goal in the observation (``oracle=True``) and task inference, state inference and the meta prior
   off: TD3 (with DTSInfer's ``action_l2``) that sees the task, the upper bound.
@@ -46,6 +48,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "uniform": {"context_sampling": "uniform"},
     "rank_one": {"policy_kwargs": {"task_factor": "rank_one"}},
     "rank_one_no_prior": {"policy_kwargs": {"task_factor": "rank_one"}, "use_meta_prior": False},
+    "rank_one_step": {"policy_kwargs": {"task_factor": "rank_one"}, "context_update": "step"},
     "bf16": {"precision": "bf16"},
     "oracle": {"use_task_inference": False, "use_state_inference": False, "use_meta_prior": False},
 }
