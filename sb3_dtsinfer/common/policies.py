@@ -91,7 +91,7 @@ class TaskLatentPolicyMixin:
     def set_training_mode(self, mode: bool) -> None:
         """SB3's switch between training and evaluation mode, as one flag per module of
         :meth:`mode_switched_networks` (listed once). SB3 switches around every ``predict()`` and ``train()``, and
-        the recursive walk of ``nn.Module.train`` cost about 0.5 ms per env step."""
+        the recursive walk of ``nn.Module.train`` cost about 0.7 ms per env step."""
         if mode == self.training:  # type: ignore[has-type]
             return
         modules = self.__dict__.get("_mode_switched_modules")

@@ -257,7 +257,8 @@ def _execute(specs: Sequence[RunSpec], out: Path, workers: int, ray_address: str
         return
     # a fresh process per run (spawned: no torch state shared with this one). multiprocessing's Pool, not
     # concurrent.futures: after a Ctrl-C, ProcessPoolExecutor's manager thread can wait for ever on a cancelled
-    # run and keep the interpreter from exiting; Pool.terminate() stops the workers and its threads at once
+    # run and keep the interpreter from exiting; Pool.terminate() stops the workers and its threads at once. Pool
+    # workers are daemons and cannot start processes of their own: the Zoo's runs step their envs in-process
     pool = get_context("spawn").Pool(workers, maxtasksperchild=1)
     try:
         jobs = [(spec, str((out / spec.folder).resolve())) for spec in specs]
