@@ -231,8 +231,7 @@ def test_bf16_precision_autocasts_the_products_and_keeps_float32_where_it_matter
         precision, _ = model.policy.task_encoder(th.randn(3, model.policy.task_encoder.context_dim))
         assert precision.dtype == th.float32, "the posterior's algebra stays float32"
     assert model.actor(obs).dtype == th.float32, "acting is float32"
-    parameters = [p for p in model.policy.parameters()]
-    assert all(p.dtype == th.float32 and th.isfinite(p).all() for p in parameters)
+    assert all(p.dtype == th.float32 and th.isfinite(p).all() for p in model.policy.parameters())
     model.save(tmp_path / "bf16")
     assert DTSInfer.load(tmp_path / "bf16").precision == "bf16"
     with pytest.raises(ValueError, match="precision must be one of"):
