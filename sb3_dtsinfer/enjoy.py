@@ -27,10 +27,11 @@ import rl_zoo3.utils
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_dtsinfer.common.base_class import MetaRLAlgorithm
 from sb3_dtsinfer.registry import ALGORITHMS
 from sb3_dtsinfer.zoo import register_with_zoo, zoo_argv
 
-#: Load-time overrides for showing an agent: no memory for a replay buffer that is never filled.
+#: Load-time overrides for showing an off-policy agent: no memory for a replay buffer that is never filled.
 SMALL_BUFFER = {"buffer_size": 1, "context_capacity": 1}
 
 
@@ -50,7 +51,8 @@ class AdaptingLoader:
 
     def load(self, path: str, **kwargs: Any) -> BaseAlgorithm:
         """``algorithm.load(path, **kwargs)`` with a small buffer, then :meth:`adapt` on :attr:`env`."""
-        model = self.algorithm.load(path, **{**kwargs, **SMALL_BUFFER})
+        small = SMALL_BUFFER if issubclass(self.algorithm, MetaRLAlgorithm) else {}
+        model = self.algorithm.load(path, **{**kwargs, **small})
         if self.n_episodes > 0:
             if self.env is None:
                 raise RuntimeError("enjoy loaded the model before building its env: nothing to adapt on")

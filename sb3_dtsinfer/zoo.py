@@ -19,7 +19,14 @@ from sb3_dtsinfer.registry import ALGORITHMS
 
 CONFIG_FLAGS = ("-conf", "--conf-file")
 #: ``--algo`` name -> packaged hyperparameter file (the baselines' entries cover this package's envs only).
-PACKAGED_CONFIGS = {"dtsinfer": "dtsinfer.yml", "pearl": "pearl.yml", "td3": "td3.yml", "ppo_lstm": "rl2.yml"}
+PACKAGED_CONFIGS = {
+    "dtsinfer": "dtsinfer.yml",
+    "pearl": "pearl.yml",
+    "maml": "maml.yml",
+    "promp": "promp.yml",
+    "td3": "td3.yml",
+    "ppo_lstm": "rl2.yml",
+}
 #: Named actor/critic sizes of the samplers (the Zoo's names).
 NET_ARCHS = {"small": [64, 64], "medium": [256, 256], "big": [400, 300]}
 

@@ -33,9 +33,11 @@ def test_wheel_maps_envs_into_the_package(tmp_path: Path) -> None:
     assert "sb3_dtsinfer/envs/__init__.py" in names
     assert "sb3_dtsinfer/envs/wrappers.py" in names
     assert not [name for name in names if name.startswith("envs/")], "a generic top-level 'envs' must not ship"
-    for config in ("dtsinfer", "pearl", "td3", "rl2"):
-        assert f"sb3_dtsinfer/zoo_configs/{config}.yml" in names, "the Zoo hyperparameters ship with the package"
-    assert "sb3_dtsinfer/pearl/pearl.py" in names and "sb3_dtsinfer/reproduce/__init__.py" in names
+    for config in (REPO / "zoo_configs").glob("*.yml"):
+        assert f"sb3_dtsinfer/zoo_configs/{config.name}" in names, "the Zoo hyperparameters ship with the package"
+    packages = [init.relative_to(REPO).as_posix() for init in (REPO / "sb3_dtsinfer").rglob("__init__.py")]
+    assert len(packages) >= 6 and not [package for package in packages if package not in names], "every sub-package"
+    assert "sb3_dtsinfer/pearl/pearl.py" in names and "sb3_dtsinfer/maml/maml.py" in names
     assert not [name for name in names if name.startswith("zoo_configs/")]
 
     target = tmp_path / "site"

@@ -114,16 +114,28 @@ def test_runs_on_a_local_ray_instance(smoke, tmp_path, capsys) -> None:
 
 def test_plans_and_hyperparameters(tmp_path) -> None:
     runs = plan_runs(["comparison", "noise"], "small", 2, None, None)
-    assert len(runs) == 4 * 3 * 2, "noise runs are comparison runs: each once"
+    assert len(runs) == 6 * 3 * 2, "noise runs are comparison runs: each once"
     assert plan_runs(["ablation"], "small", 1, ["td3"], None) == [RunSpec("td3", "MultiTaskCheetahVel-v0", 0, "small")]
     entry, steps = run_hyperparameters(RunSpec("dtsinfer_no_zc", "MultiTaskCheetahVel-v0", 0, "small"), tmp_path)
     assert steps == BUDGET_STEPS["small"]["MultiTaskCheetahVel-v0"] == 100_000 and entry["use_task_inference"] is False
     callback = entry["callback"][0]["sb3_dtsinfer.MetaEvalCallback"]
     assert callback["eval_freq"] == 20_000 and callback["log_path"] == str(tmp_path)
+    entry, _ = run_hyperparameters(RunSpec("maml", POINT, 0, "small"), tmp_path)
+    assert (entry["meta_batch_size"], entry["rollouts_per_task"], entry["n_envs"]) == (5, 10, 10)
+    assert entry["callback"][0]["sb3_dtsinfer.MetaEvalCallback"]["eval_freq"] == 1_000  # calls of 10 envs
+    entry, steps = run_hyperparameters(RunSpec("promp", POINT, 0, "paper"), tmp_path)
+    assert steps == 320_000_000 and "meta_batch_size" not in entry
     entry, steps = run_hyperparameters(RunSpec("rl2", POINT, 0, "paper"), tmp_path)
     assert steps == 50_000 and entry["env_wrapper"] == "sb3_dtsinfer.envs.RL2Wrapper"
     with pytest.raises(SystemExit):
         main(["--experiment", "ablation", "--envs", POINT, "--out", str(tmp_path)])
+
+
+def test_maml_smoke_run_end_to_end(tmp_path) -> None:
+    argv = ["--experiment", "navigation", "--budget", "smoke", "--seeds", "1", "--algos", "maml"]
+    results = main([*argv, "--out", str(tmp_path)])
+    assert [r.spec.algo for r in results] == ["maml"] and len(results[0].returns["none"]) == 3
+    assert "| maml |" in (tmp_path / "report.md").read_text()
 
 
 def test_mean_and_bootstrap_interval() -> None:

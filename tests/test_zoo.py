@@ -155,6 +155,10 @@ def test_ablations_from_the_command_line(flag: str, missing: str | None, tmp_pat
             ],
         ),
         ("ppo_lstm", ["n_envs:1", "n_steps:64", "batch_size:64", LSTM]),
+        *(  # one iteration: 1 task x 2 trajectories before and after the inner step
+            (algo, ["meta_batch_size:1", "rollouts_per_task:2", "n_envs:2", "policy_kwargs:dict(net_arch=[8])"])
+            for algo in ("maml", "promp")
+        ),
     ],
 )
 def test_baselines_train_and_enjoy_through_the_zoo(algo: str, params: list[str], tmp_path, capsys) -> None:
@@ -166,7 +170,8 @@ def test_baselines_train_and_enjoy_through_the_zoo(algo: str, params: list[str],
     enjoy([*argv, "--no-render", "-n", "600", "--adapt-episodes", "1"])
     output = capsys.readouterr().out
     assert "Episode Reward" in output
-    assert ("Adaptation returns by episode" in output) == (algo == "pearl"), "RL^2 adapts through its hidden state"
+    adapts_by_itself = algo in ("pearl", "maml", "promp")
+    assert ("Adaptation returns by episode" in output) == adapts_by_itself, "RL^2 adapts through its hidden state"
 
 
 def test_an_interrupted_training_exits_non_zero(tmp_path, monkeypatch, capsys) -> None:

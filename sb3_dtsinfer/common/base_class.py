@@ -116,6 +116,27 @@ def in_train_precision(train: Callable[..., None]) -> Callable[..., None]:
     return train_in_precision
 
 
+def check_saved_model(
+    cls: type, path: str | pathlib.Path | io.BufferedIOBase, env: Any, custom_objects: dict[str, Any] | None
+) -> None:
+    """``ValueError`` unless the zip at ``path`` holds a model of ``cls`` (its policy class a subclass of
+    ``cls.policy_aliases["MlpPolicy"]``, its training tasks saved) trained on ``env``'s task family; a file object is
+    rewound for the load that follows."""
+    data, _, _ = load_from_zip_file(path, device="cpu", custom_objects=custom_objects)
+    expected = cls.policy_aliases["MlpPolicy"]
+    saved = (data or {}).get("policy_class")
+    if not (isinstance(saved, type) and issubclass(saved, expected)) or "train_tasks" not in (data or {}):
+        name = saved.__name__ if isinstance(saved, type) else repr(saved)
+        raise ValueError(
+            f"{path} was not saved by {cls.__name__}: its policy class is {name}, {cls.__name__} needs a "
+            f"{expected.__name__}; load it with the algorithm that saved it"
+        )
+    if env is not None:
+        check_same_task_family((data or {}).get("train_tasks"), train_tasks_of(as_vec_env(env), require=False))
+    if isinstance(path, io.BufferedIOBase):
+        path.seek(0)
+
+
 def policy_and_env(policy: Any, env: Any, policy_aliases: dict[str, Any]) -> tuple[Any, Any]:
     """``Algo("EnvId-v0")`` and ``Algo(env)`` mean ``Algo("MlpPolicy", env)``."""
     if env is None and (
@@ -302,21 +323,9 @@ class MetaRLAlgorithm:
         force_reset: bool = True,
         **kwargs: Any,
     ) -> SelfMetaRLAlgorithm:
-        """SB3's ``load``, after checking that the zip holds a model of this algorithm (``ValueError`` naming the
-        saved policy class otherwise); ``kwargs`` pass the constructor's checks (see :meth:`_check_arguments`)."""
-        data, _, _ = load_from_zip_file(path, device="cpu", custom_objects=custom_objects)
-        expected = cls.policy_aliases["MlpPolicy"]  # type: ignore[attr-defined]
-        saved = (data or {}).get("policy_class")
-        if not (isinstance(saved, type) and issubclass(saved, expected)) or "train_tasks" not in (data or {}):
-            name = saved.__name__ if isinstance(saved, type) else repr(saved)
-            raise ValueError(
-                f"{path} was not saved by {cls.__name__}: its policy class is {name}, {cls.__name__} needs a "
-                f"{expected.__name__}; load it with the algorithm that saved it"
-            )
-        if env is not None:
-            check_same_task_family((data or {}).get("train_tasks"), train_tasks_of(as_vec_env(env), require=False))
-        if isinstance(path, io.BufferedIOBase):
-            path.seek(0)
+        """SB3's ``load``, after :func:`check_saved_model`; ``kwargs`` pass the constructor's checks (see
+        :meth:`_check_arguments`)."""
+        check_saved_model(cls, path, env, custom_objects)
         return super().load(  # type: ignore[misc]
             path, env, device, custom_objects, print_system_info, force_reset, **kwargs
         )

@@ -25,14 +25,16 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "dtsinfer_no_zc": ("dtsinfer", {"use_task_inference": False}),
     "dtsinfer_no_zs": ("dtsinfer", {"use_state_inference": False}),
     "pearl": ("pearl", {}),
+    "maml": ("maml", {}),
+    "promp": ("promp", {}),
     "rl2": ("ppo_lstm", {}),
     "td3": ("td3", {}),
 }
 #: Experiment -> (algorithms, envs).
 EXPERIMENTS: dict[str, tuple[list[str], list[str]]] = {
-    "comparison": (["dtsinfer", "pearl", "rl2", "td3"], [CHEETAH_VEL, FWD_BACK, ANT]),
+    "comparison": (["dtsinfer", "pearl", "maml", "promp", "rl2", "td3"], [CHEETAH_VEL, FWD_BACK, ANT]),
     "ablation": (["dtsinfer", "dtsinfer_no_prior", "dtsinfer_no_zc", "dtsinfer_no_zs", "td3"], [CHEETAH_VEL]),
-    "navigation": (["dtsinfer", "pearl", "rl2", "td3"], [POINT]),
+    "navigation": (["dtsinfer", "pearl", "maml", "rl2", "td3"], [POINT]),
     "noise": (["dtsinfer", "pearl", "td3"], [CHEETAH_VEL]),
 }
 #: Budget -> env -> training steps (``None``: the packaged entry's ``n_timesteps``).
@@ -54,13 +56,20 @@ SMOKE_OVERRIDES: dict[str, dict[str, Any]] = {
     },
     "td3": {"learning_starts": 200, "batch_size": 32},
     "ppo_lstm": {"n_envs": 1, "n_steps": 200, "batch_size": 200},
+    "maml": {"meta_batch_size": 1, "rollouts_per_task": 2, "n_envs": 2},
+    "promp": {"meta_batch_size": 1, "rollouts_per_task": 2, "n_envs": 2},
 }
 SMOKE_POLICY = {
     "dtsinfer": "dict(net_arch=[32, 32])",
     "pearl": "dict(net_arch=[32, 32], task_encoder_arch=[32])",
     "td3": "dict(net_arch=[32, 32])",
     "ppo_lstm": "dict(net_arch=[32], lstm_hidden_size=16)",
+    "maml": "dict(net_arch=[16])",
+    "promp": "dict(net_arch=[16])",
 }
+#: MAML and ProMP below the paper's budget: one iteration of the references' 40 tasks x 20 trajectories is 320k
+#: steps, more than a small budget; 5 tasks x 10 trajectories (20k steps) give the small budgets 2-5 iterations.
+GRADIENT_META_SHORT = {"meta_batch_size": 5, "rollouts_per_task": 10, "n_envs": 10}
 #: PEARL below the paper's budget: initial episodes per training task (the reference's 2000 steps on each of the 100
 #: Cheetah-Vel tasks are 200k steps, which a 100k-step run would spend without training).
 PEARL_SHORT_INITIAL_EPISODES = 1
@@ -140,6 +149,8 @@ def run_hyperparameters(spec: RunSpec, work_dir: Path, steps: int | None = None)
     entry["n_timesteps"] = steps
     if zoo_algo == "pearl" and spec.budget != "paper":
         entry["initial_episodes"] = PEARL_SHORT_INITIAL_EPISODES
+    if zoo_algo in ("maml", "promp") and spec.budget != "paper":
+        entry.update(GRADIENT_META_SHORT)
     if spec.budget == "smoke":
         entry.update(SMOKE_OVERRIDES[zoo_algo])
         entry["policy_kwargs"] = SMOKE_POLICY[zoo_algo]

@@ -14,6 +14,7 @@ from sb3_dtsinfer.reproduce.execute import RunResult
 from sb3_dtsinfer.reproduce.plan import (
     EXPERIMENTS,
     EXPLORATION_EPISODES,
+    GRADIENT_META_SHORT,
     N_EPISODES,
     PAPER_ABLATION,
     PAPER_COMPARISON,
@@ -266,7 +267,12 @@ def write_report(results: Sequence[RunResult], experiments: Sequence[str], out: 
         "(`exploration_episodes`; PEARL's reference explores 2 and reports the next one). The paper's Table I "
         "reports training-task returns; every return here is a held-out task's. PEARL runs the reference's "
         "collection schedule; below the paper budget its initial data is "
-        f"{PEARL_SHORT_INITIAL_EPISODES} episode per training task instead of the reference's 2000 steps.",
+        f"{PEARL_SHORT_INITIAL_EPISODES} episode per training task instead of the reference's 2000 steps. "
+        "MAML and ProMP adapt by inner gradient steps: their episode k is the mean return of a batch of "
+        "trajectories after k - 1 steps; below the paper budget an iteration has "
+        f"{GRADIENT_META_SHORT['meta_batch_size']} tasks x {GRADIENT_META_SHORT['rollouts_per_task']} trajectories "
+        "instead of the references' 40 x 20. These methods need about 1e8 env steps in their papers (1.6e8 and "
+        "3.2e8 in the packaged entries), far beyond the budgets here.",
         "",
     ]
     for experiment in experiments:

@@ -1,0 +1,109 @@
+"""MAML-TRPO and ProMP at a wall-clock budget: adaptation by inner steps on the held-out tasks, and training speed.
+
+Usage: ``python benchmarks/gradient_meta.py ALGO SEED [--env ENV] [--minutes 30] [--out DIR]``;
+``python benchmarks/gradient_meta.py --table [--out DIR]`` prints the markdown table of every result in ``DIR``.
+
+Each run trains ``sb3_dtsinfer.MAML`` or ``ProMP`` with the reference defaults (64-64 tanh policy, 40 tasks x 20
+trajectories per iteration, one inner step; 20 sub-envs, one torch thread) for whole iterations until ``--minutes``
+have passed, then measures on the env's held-out tasks (PointNav: the 20 goals of the DTSInfer fidelity runs) the
+mean return of 20 trajectories before and after 1, 2 and 3 inner steps (``evaluate_adaptation``, 4 episodes). It
+writes ``<out>/<env>_<algo>_seed<k>.json`` (steps, seconds, env-steps/s, the curve, the per-task returns, the
+per-iteration returns before and after the inner step).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_dtsinfer import MAML, ProMP
+from sb3_dtsinfer.common.evaluation import evaluate_adaptation
+
+ALGOS = {"maml": MAML, "promp": ProMP}
+N_ENVS = 20
+#: Adaptation episodes: before any inner step, then after 1, 2, 3.
+N_EPISODES = 4
+
+
+def run(algo: str, seed: int, env_id: str, minutes: float, out: Path) -> dict:
+    """Train for ``minutes`` (whole iterations), evaluate, write and return the result."""
+    env = make_vec_env(env_id, n_envs=N_ENVS, seed=seed)
+    model = ALGOS[algo](env, seed=seed, device="cpu")
+    history = []
+    start = time.perf_counter()
+    while time.perf_counter() - start < minutes * 60:
+        model.learn(1, reset_num_timesteps=False)  # one iteration
+        history.append([model.num_timesteps, *np.round(model.iteration_returns, 2).tolist()])
+        print(f"{algo} seed {seed}: {model.num_timesteps} steps, returns before/after {history[-1][1:]}", flush=True)
+    train_seconds = time.perf_counter() - start
+    eval_env = make_vec_env(env_id, n_envs=N_ENVS, seed=1000 + seed)
+    start = time.perf_counter()
+    result = evaluate_adaptation(model, eval_env, n_episodes=N_EPISODES)
+    record = {
+        "env": env_id,
+        "algo": algo,
+        "seed": seed,
+        "steps": model.num_timesteps,
+        "iterations": len(history),
+        "train_seconds": round(train_seconds, 1),
+        "env_steps_per_second": round(model.num_timesteps / train_seconds, 1),
+        "eval_seconds": round(time.perf_counter() - start, 1),
+        "returns_by_inner_steps": np.round(result.mean, 2).tolist(),
+        "per_task_returns": np.round(result.returns, 2).tolist(),
+        "training_returns_before_after": history,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{env_id}_{algo}_seed{seed}.json").write_text(json.dumps(record, indent=1))
+    return record
+
+
+def markdown_table(out: Path) -> str:
+    """One row per result file in ``out``."""
+    rows = [
+        "| env | algo | seed | steps | minutes | env-steps/s | return before / after 1 / 2 / 3 inner steps |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for path in sorted(out.glob("*.json")):
+        r = json.loads(path.read_text())
+        curve = " / ".join(f"{value:.1f}" for value in r["returns_by_inner_steps"])
+        rows.append(
+            f"| {r['env']} | {r['algo']} | {r['seed']} | {r['steps']} | {r['train_seconds'] / 60:.1f} | "
+            f"{r['env_steps_per_second']:.0f} | {curve} |"
+        )
+    return "\n".join(rows)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("algo", nargs="?", choices=sorted(ALGOS))
+    parser.add_argument("seed", nargs="?", type=int)
+    parser.add_argument("--env", default="MultiTaskPointNav-v0")
+    parser.add_argument("--minutes", type=float, default=30.0)
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/gradient_meta"))
+    parser.add_argument("--table", action="store_true", help="print the table of the results in --out, run nothing")
+    args = parser.parse_args()
+    if args.table:
+        print(markdown_table(args.out))
+        return
+    if args.algo is None or args.seed is None:
+        parser.error("ALGO and SEED are required unless --table")
+    th.set_num_threads(1)
+    print(
+        json.dumps(
+            {
+                k: v
+                for k, v in run(args.algo, args.seed, args.env, args.minutes, args.out).items()
+                if k != "per_task_returns"
+            }
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()

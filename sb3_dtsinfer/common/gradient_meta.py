@@ -1,0 +1,424 @@
+"""The base of the gradient-based meta-RL baselines (MAML-TRPO, ProMP): meta-batches of on-policy trajectories, the
+differentiable inner step, SB3's ``learn``/``save``/``load``, and adaptation by inner gradient steps.
+
+One iteration (Finn et al. 2017, Algorithm 3; Rothfuss et al. 2019, Algorithm 1):
+
+1. draw ``meta_batch_size`` training tasks;
+2. on each, collect ``rollouts_per_task`` episodes with the meta-parameters theta, take an inner policy-gradient step
+   ``theta' = theta - inner_lr * grad L_in(theta)`` (``inner_steps`` times, collecting with each adapted policy),
+   and collect ``rollouts_per_task`` episodes with the last adapted policy;
+3. the outer step (the subclass's :meth:`~GradientMetaAlgorithm.train`) differentiates the post-update objective
+   through the inner steps (``torch.func.functional_call`` and ``torch.autograd.grad(..., create_graph=True)``).
+
+At meta-test time, :meth:`~GradientMetaAlgorithm.adapt` and the shared evaluation take the same inner steps on a new
+task: adaptation episode ``k`` is a batch of ``adaptation_rollouts`` trajectories with the parameters after ``k - 1``
+inner steps, and its return is their mean (how the references report "return after k gradient steps").
+"""
+
+from __future__ import annotations
+
+import io
+import pathlib
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager, nullcontext
+from typing import Any, ClassVar, TypeVar
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import safe_mean
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_dtsinfer.common.base_class import check_saved_model, policy_and_env
+from sb3_dtsinfer.common.checks import check_finite, check_positive
+from sb3_dtsinfer.common.env_utils import as_vec_env, check_same_task_family, train_tasks_of
+from sb3_dtsinfer.common.rollouts import TaskRollouts, collect_task_rollouts
+from sb3_dtsinfer.envs.base import Task
+from sb3_dtsinfer.maml.policies import MetaGaussianPolicy, Parameters
+
+#: ``batch[k][j]``: the rollouts of meta-batch task ``j`` after ``k`` inner steps (``k = inner_steps``: post-update).
+MetaBatch = list[list[TaskRollouts]]
+SelfGradientMeta = TypeVar("SelfGradientMeta", bound="GradientMetaAlgorithm")
+
+
+def check_positive_int(name: str, value: Any) -> int:
+    """``value`` as an int; ``ValueError`` unless it is an integer ``>= 1``."""
+    if isinstance(value, bool) or int(value) != value or value < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    return int(value)
+
+
+def check_unit_interval(name: str, value: Any, include_zero: bool) -> float:
+    """``value`` as a float; ``ValueError`` unless in ``(0, 1]`` (or ``[0, 1]`` with ``include_zero``)."""
+    number = check_finite(name, value)
+    if not (0 <= number <= 1 if include_zero else 0 < number <= 1):
+        raise ValueError(f"{name} must be in {'[0, 1]' if include_zero else '(0, 1]'}, got {value}")
+    return number
+
+
+def detached(parameters: Parameters) -> Parameters:
+    """The parameters as leaves without history (what the sampling policy acts with)."""
+    return {name: value.detach() for name, value in parameters.items()}
+
+
+class GradientMetaAlgorithm(BaseAlgorithm):
+    """Shared machinery of MAML-TRPO and ProMP; a subclass defines :meth:`inner_loss` and :meth:`train`.
+
+    :param policy: ``"MlpPolicy"`` (:class:`~sb3_dtsinfer.maml.policies.MetaGaussianPolicy`) or the class; an env
+        id or env in its place means ``"MlpPolicy"`` on that env
+    :param env: a multi-task env (id, env or VecEnv with the task API of ``sb3_dtsinfer.envs``); each wave of
+        trajectories runs one episode on every sub-env
+    :param learning_rate: the outer step's learning rate (ProMP's Adam; unused by MAML-TRPO)
+    :param inner_lr: the inner policy-gradient step size (the references': 0.1)
+    :param meta_batch_size: tasks per iteration (the references': 40; drawn without replacement when the env has
+        that many training tasks)
+    :param rollouts_per_task: trajectories per task and inner step (the references': 20)
+    :param inner_steps: inner gradient steps in training (the references': 1)
+    :param gamma: discount
+    :param gae_lambda: GAE's lambda (the references': 1)
+    :param normalize_advantage: normalise each task's advantages
+    :param adaptation_rollouts: trajectories per adaptation episode at meta-test (``None``: ``rollouts_per_task``)
+    :param stats_window_size: episodes of the ``rollout/ep_rew_mean`` window
+    :param tensorboard_log: TensorBoard folder (``None``: none)
+    :param policy_kwargs: keyword arguments of the policy
+    :param verbose: 0 silent, 1 training logs
+    :param seed: seed of torch, numpy, the env and the task draws
+    :param device: torch device
+    :param _init_setup_model: build the networks now (``False`` inside ``load``)
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MetaGaussianPolicy}
+    policy: MetaGaussianPolicy
+    uses_task_inference = False
+
+    def __init__(
+        self,
+        policy: str | type[MetaGaussianPolicy] | GymEnv,
+        env: GymEnv | str | None = None,
+        learning_rate: float | Schedule = 1e-3,
+        inner_lr: float = 0.1,
+        meta_batch_size: int = 40,
+        rollouts_per_task: int = 20,
+        inner_steps: int = 1,
+        gamma: float = 0.99,
+        gae_lambda: float = 1.0,
+        normalize_advantage: bool = True,
+        adaptation_rollouts: int | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        policy, env = policy_and_env(policy, env, self.policy_aliases)
+        super().__init__(
+            policy,
+            env,
+            learning_rate,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            support_multi_env=True,
+            seed=seed,
+            supported_action_spaces=(spaces.Box,),
+        )
+        self.inner_lr = check_positive("inner_lr", inner_lr)
+        self.meta_batch_size = check_positive_int("meta_batch_size", meta_batch_size)
+        self.rollouts_per_task = check_positive_int("rollouts_per_task", rollouts_per_task)
+        self.inner_steps = check_positive_int("inner_steps", inner_steps)
+        self.gamma = check_unit_interval("gamma", gamma, include_zero=False)
+        self.gae_lambda = check_unit_interval("gae_lambda", gae_lambda, include_zero=True)
+        self.normalize_advantage = bool(normalize_advantage)
+        self.adaptation_rollouts = check_positive_int(
+            "adaptation_rollouts", rollouts_per_task if adaptation_rollouts is None else adaptation_rollouts
+        )
+        self.task_rng = np.random.default_rng(seed)
+        self.train_tasks: list[Task] | None = None
+        #: Mean return of the last iteration's trajectories after 0, 1, .. ``inner_steps`` inner steps.
+        self.iteration_returns: list[float] = []
+        self._n_adapted_envs = 1
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        if self.env is not None:
+            env_tasks = train_tasks_of(self.env, require=False)
+            if env_tasks is None:
+                raise ValueError(
+                    f"{type(self).__name__} needs a multi-task env with the task API (train_tasks, set_task), such "
+                    "as the sb3_dtsinfer.envs families"
+                )
+            check_same_task_family(self.train_tasks, env_tasks)
+            self.train_tasks = env_tasks
+        self.policy = self.policy_class(  # type: ignore[assignment]
+            self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
+        ).to(self.device)
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfGradientMeta],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfGradientMeta:
+        """SB3's ``load``, after checking that the zip holds a model of this algorithm trained on ``env``'s task
+        family (``ValueError`` otherwise). The adapted parameters of :meth:`adapt` are not saved."""
+        check_saved_model(cls, path, env, custom_objects)
+        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+
+    # ----- the inner step ------------------------------------------------------------------------------------------
+    def inner_loss(self, parameters: Parameters, rollouts: TaskRollouts) -> th.Tensor:
+        """The inner objective ``L_in`` (to minimise) of ``rollouts`` under ``parameters``."""
+        raise NotImplementedError
+
+    def log_likelihoods(self, parameters: Parameters, rollouts: TaskRollouts) -> th.Tensor:
+        """``(n_steps,)`` log-likelihoods of the rollouts' actions under ``parameters``."""
+        return self.policy.distribution(rollouts.observations, parameters).log_prob(rollouts.actions).sum(-1)
+
+    def mean_kl(self, parameters: Parameters, rollouts: TaskRollouts) -> th.Tensor:
+        """Mean ``KL(sampling policy || policy under parameters)`` over the rollouts' states."""
+        new = self.policy.distribution(rollouts.observations, parameters)
+        return th.distributions.kl_divergence(rollouts.sampling_distribution(), new).sum(-1).mean()
+
+    def inner_step(self, parameters: Parameters, rollouts: TaskRollouts, create_graph: bool) -> Parameters:
+        """``theta - inner_lr * grad L_in(theta)`` on ``rollouts``.
+
+        :param parameters: theta (tensors that require gradients)
+        :param rollouts: the task's trajectories under theta
+        :param create_graph: keep the graph, so that the result can be differentiated in theta (the meta-gradient)
+        """
+        names, values = zip(*parameters.items(), strict=True)
+        gradients = th.autograd.grad(self.inner_loss(parameters, rollouts), values, create_graph=create_graph)
+        return {
+            name: value - self.inner_lr * gradient
+            for name, value, gradient in zip(names, values, gradients, strict=True)
+        }
+
+    def adapted_parameters(self, parameters: Parameters, rollouts: Sequence[TaskRollouts]) -> Parameters:
+        """The parameters after one differentiable inner step on each of ``rollouts`` in turn (the outer objective's
+        path from theta to the task's adapted parameters)."""
+        for step_rollouts in rollouts:
+            parameters = self.inner_step(parameters, step_rollouts, create_graph=True)
+        return parameters
+
+    def sampling_step(self, parameters: Parameters, rollouts: TaskRollouts) -> Parameters:
+        """An inner step without history, for acting: the next trajectories are sampled with the result."""
+        with th.enable_grad():
+            leaves = {name: value.detach().requires_grad_(True) for name, value in parameters.items()}
+            return detached(self.inner_step(leaves, rollouts, create_graph=False))
+
+    # ----- training ------------------------------------------------------------------------------------------------
+    def sample_meta_tasks(self) -> list[Task]:
+        """``meta_batch_size`` training tasks (without replacement when there are enough)."""
+        assert self.train_tasks is not None
+        n_tasks = len(self.train_tasks)
+        indices = self.task_rng.choice(n_tasks, self.meta_batch_size, replace=self.meta_batch_size > n_tasks)
+        return [self.train_tasks[index] for index in indices]
+
+    def collect_meta_batch(self, callback: BaseCallback) -> MetaBatch | None:
+        """Trajectories of every meta-batch task before and after each inner step (``None``: a callback stopped).
+
+        :param callback: called after every env step
+        """
+        assert self.env is not None
+        batch: MetaBatch = [[] for _ in range(self.inner_steps + 1)]
+
+        def on_step(infos: list[dict], dones: np.ndarray) -> bool:
+            self.num_timesteps += self.env.num_envs  # type: ignore[union-attr]
+            self._update_info_buffer(infos, dones)
+            callback.update_locals({"infos": infos, "dones": dones})
+            return callback.on_step()
+
+        callback.on_rollout_start()
+        for task in self.sample_meta_tasks():
+            parameters = detached(self.policy.meta_parameters())
+            for step in range(self.inner_steps + 1):
+                rollouts = self._collect(self.env, parameters, task, self.rollouts_per_task, on_step)
+                if rollouts is None:
+                    return None
+                batch[step].append(rollouts)
+                if step < self.inner_steps:
+                    parameters = self.sampling_step(parameters, rollouts)
+        callback.on_rollout_end()
+        self.iteration_returns = [
+            float(np.mean([rollouts.episode_returns.mean() for rollouts in step_rollouts])) for step_rollouts in batch
+        ]
+        for step, mean_return in enumerate(self.iteration_returns):
+            self.logger.record(f"rollout/return_after_{step}_inner_steps", mean_return)
+        return batch
+
+    def _collect(
+        self, env: VecEnv, parameters: Parameters, task: Task | None, n_rollouts: int, on_step: Any = None
+    ) -> TaskRollouts | None:
+        return collect_task_rollouts(
+            env,
+            self.policy,
+            parameters,
+            task,
+            n_rollouts,
+            self.gamma,
+            self.gae_lambda,
+            self.normalize_advantage,
+            on_step,
+        )
+
+    def train(self, batch: MetaBatch) -> None:
+        """The outer step on a meta-batch (the subclass's meta-optimiser)."""
+        raise NotImplementedError
+
+    def learn(
+        self: SelfGradientMeta,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str | None = None,
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfGradientMeta:
+        """Meta-train for (at least) ``total_timesteps`` env steps: whole iterations (a meta-batch of trajectories
+        and an outer step each), so the last one may run past the budget.
+
+        :param total_timesteps: env steps (every sub-env step counts)
+        :param callback: SB3 callbacks, called after every env step (``False`` stops before the iteration's update)
+        :param log_interval: write the logs every this many iterations
+        :param tb_log_name: TensorBoard run name (default: the class name)
+        :param reset_num_timesteps: start the step count at 0
+        :param progress_bar: show a progress bar (tqdm and rich)
+        """
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name or type(self).__name__, progress_bar
+        )
+        callback.on_training_start(locals(), globals())
+        self.policy.acting_parameters = None
+        iteration = 0
+        while self.num_timesteps < total_timesteps:
+            batch = self.collect_meta_batch(callback)
+            if batch is None:
+                break
+            self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+            self.train(batch)
+            iteration += 1
+            if log_interval and iteration % log_interval == 0:
+                self._dump_logs(iteration)
+        callback.on_training_end()
+        return self
+
+    def _dump_logs(self, iteration: int) -> None:
+        """Write the iteration's logs with SB3's ``time/`` and ``rollout/`` keys."""
+        elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
+        self.logger.record("time/iterations", iteration, exclude="tensorboard")
+        if self.ep_info_buffer:
+            self.logger.record("rollout/ep_rew_mean", safe_mean([info["r"] for info in self.ep_info_buffer]))
+            self.logger.record("rollout/ep_len_mean", safe_mean([info["l"] for info in self.ep_info_buffer]))
+        self.logger.record("time/fps", int((self.num_timesteps - self._num_timesteps_at_start) / elapsed))
+        self.logger.record("time/time_elapsed", int(elapsed), exclude="tensorboard")
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+        self.logger.dump(step=self.num_timesteps)
+
+    # ----- meta-test adaptation ------------------------------------------------------------------------------------
+    def adaptation_returns(self, env: VecEnv, task: Task | None, n_episodes: int) -> tuple[np.ndarray, Parameters]:
+        """Adapt from the meta-parameters to ``task``: ``n_episodes`` batches of ``adaptation_rollouts`` trajectories,
+        an inner step after each.
+
+        :return: the mean return of each batch (episode ``k`` acts after ``k - 1`` steps) and the parameters after
+            ``n_episodes`` steps
+        """
+        parameters = detached(self.policy.meta_parameters())
+        returns = np.zeros(n_episodes)
+        for episode in range(n_episodes):
+            rollouts = self._collect(env, parameters, task, self.adaptation_rollouts)
+            assert rollouts is not None
+            returns[episode] = rollouts.episode_returns.mean()
+            parameters = self.sampling_step(parameters, rollouts)
+        return returns, parameters
+
+    def adapt(
+        self, env: gym.Env | VecEnv, n_episodes: int = 3, task: Task | None = None, deterministic: bool = False
+    ) -> np.ndarray:
+        """Adapt to a task by inner gradient steps: ``n_episodes`` times, run ``adaptation_rollouts`` trajectories
+        (sampled actions, on all sub-envs of a VecEnv) and take an inner step on them.
+
+        Afterwards ``predict()`` acts with the parameters after ``n_episodes`` steps until :meth:`reset_task` or the
+        next ``learn()``. They are not saved with the model.
+
+        :param env: a plain env or a VecEnv with the task API
+        :param n_episodes: adaptation episodes (batches of trajectories), one inner step after each
+        :param task: the task (default: the env's current task)
+        :param deterministic: unused (the inner steps learn from sampled actions); accepted as DTSInfer's ``adapt``
+            takes it, so that the shared commands call both alike
+        :return: ``(n_episodes,)`` mean returns (episode ``k`` before the ``k``-th inner step)
+        """
+        check_positive_int("n_episodes", n_episodes)
+        vec_env = as_vec_env(env)
+        if task is None:
+            task = vec_env.get_attr("task", indices=[0])[0]
+        returns, self.policy.acting_parameters = self.adaptation_returns(vec_env, task, n_episodes)
+        return returns
+
+    def reset_task(self) -> None:
+        """Back to the meta-parameters: ``predict()`` forgets the last :meth:`adapt`."""
+        self.policy.acting_parameters = None
+
+    def run_adaptation_episodes(
+        self,
+        env: VecEnv,
+        tasks: Sequence[Task | None],
+        n_episodes: int,
+        deterministic: bool,
+        sample_latent: bool,
+        exploration_episodes: int = 0,
+        fine_tune_steps: int = 0,
+    ) -> np.ndarray:
+        """The shared evaluation's adaptation: :meth:`adaptation_returns` on each task in turn (all sub-envs run it).
+
+        :param env: the VecEnv
+        :param tasks: the tasks (``None``: sub-env ``i``'s current task for row ``i``)
+        :param n_episodes: adaptation episodes per task
+        :param deterministic: unused: the trajectories that the inner step learns from are sampled
+        :param sample_latent: unused (there is no latent)
+        :param exploration_episodes: unused: every episode's return is measured; the evaluation reports the later ones
+        :param fine_tune_steps: must be 0: the inner steps are this algorithm's adaptation
+        :return: ``(env.num_envs, n_episodes)`` mean returns (rows of missing tasks: 0)
+        """
+        if fine_tune_steps:
+            raise ValueError(f"{type(self).__name__} adapts by its inner steps; fine_tune_steps must be 0")
+        self._n_adapted_envs = env.num_envs
+        current = env.get_attr("task")
+        returns = np.zeros((env.num_envs, n_episodes))
+        for row, task in enumerate(tasks):
+            returns[row] = self.adaptation_returns(env, current[row] if task is None else task, n_episodes)[0]
+        return returns
+
+    @contextmanager
+    def separate_task_inference(self) -> Iterator[None]:
+        """Inside, ``predict()``'s adapted parameters are kept aside (the evaluation leaves them as they were)."""
+        saved = self.policy.acting_parameters
+        try:
+            yield
+        finally:
+            self.policy.acting_parameters = saved
+
+    def restored_parameters(self) -> nullcontext:
+        """Nothing to restore: adaptation never changes the meta-parameters."""
+        return nullcontext()
+
+    def posterior_means(self) -> np.ndarray:
+        """No latent: ``(n_envs, 0)``."""
+        return np.zeros((self._n_adapted_envs, 0))

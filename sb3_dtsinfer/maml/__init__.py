@@ -1,0 +1,4 @@
+from sb3_dtsinfer.maml.maml import MAML
+from sb3_dtsinfer.maml.policies import MetaGaussianPolicy, MlpPolicy
+
+__all__ = ["MAML", "MetaGaussianPolicy", "MlpPolicy"]

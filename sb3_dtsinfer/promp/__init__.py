@@ -1,0 +1,3 @@
+from sb3_dtsinfer.promp.promp import ProMP
+
+__all__ = ["ProMP"]

@@ -1,0 +1,150 @@
+"""The shared machinery of MAML and ProMP: SB3's learn/save/load conventions, seeding, adaptation, bad input."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+import pytest
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import configure
+
+from sb3_dtsinfer import MAML, DTSInfer, ProMP, evaluate_adaptation
+
+ALGOS = [MAML, ProMP]
+ITERATION_STEPS = 2 * 2 * 2 * 200  # tasks x trajectories x (pre + post update) x episode length
+
+
+class StopAfter(BaseCallback):
+    """Stop training after ``calls`` env steps."""
+
+    def __init__(self, calls: int) -> None:
+        super().__init__()
+        self.calls = calls
+
+    def _on_step(self) -> bool:
+        return self.n_calls < self.calls
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_learn_counts_env_steps_in_whole_iterations(
+    algo: type, tiny_gradient_meta: Callable[..., Any], tmp_path: Path
+) -> None:
+    model = tiny_gradient_meta(algo)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(ITERATION_STEPS + 1, progress_bar=True)
+    assert model.num_timesteps == 2 * ITERATION_STEPS
+    assert model._n_updates == (2 if algo is MAML else 2 * model.outer_steps)
+    assert len(model.iteration_returns) == 2
+    log = pd.read_csv(tmp_path / "progress.csv")
+    assert log["time/total_timesteps"].tolist() == [ITERATION_STEPS, 2 * ITERATION_STEPS]
+    for key in ("rollout/return_after_0_inner_steps", "rollout/return_after_1_inner_steps", "rollout/ep_rew_mean"):
+        assert log[key].notna().all() and (log[key] < 0).all()
+    assert {"time/fps", "train/n_updates"} <= set(log.columns)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_a_callback_stops_training_before_the_update(algo: type, tiny_gradient_meta: Callable[..., Any]) -> None:
+    model = tiny_gradient_meta(algo)
+    before = [p.detach().clone() for p in model.policy.parameters()]
+    model.learn(10 * ITERATION_STEPS, callback=StopAfter(50))
+    assert model.num_timesteps == 50 * 2
+    assert all(th.equal(a, b) for a, b in zip(before, model.policy.parameters(), strict=True))
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_same_seed_same_training(algo: type, tiny_gradient_meta: Callable[..., Any]) -> None:
+    first = tiny_gradient_meta(algo).learn(ITERATION_STEPS)  # (one after the other: torch's generator is global)
+    second = tiny_gradient_meta(algo).learn(ITERATION_STEPS)
+    for a, b in zip(first.policy.parameters(), second.policy.parameters(), strict=True):
+        th.testing.assert_close(a, b, rtol=0, atol=0)
+    other = tiny_gradient_meta(algo, seed=1)
+    other.learn(ITERATION_STEPS)
+    assert not th.equal(next(other.policy.parameters()), next(first.policy.parameters()))
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_save_load_is_exact(algo: type, tiny_gradient_meta: Callable[..., Any], tmp_path: Path) -> None:
+    model = tiny_gradient_meta(algo, inner_lr=0.05, rollouts_per_task=3)
+    model.learn(1)
+    model.save(tmp_path / "model")
+    loaded = algo.load(tmp_path / "model", env=model.env, device="cpu")
+    for a, b in zip(model.policy.state_dict().values(), loaded.policy.state_dict().values(), strict=True):
+        th.testing.assert_close(a, b, rtol=0, atol=0)
+    assert (loaded.inner_lr, loaded.rollouts_per_task, loaded.num_timesteps) == (0.05, 3, model.num_timesteps)
+    assert loaded.train_tasks == model.train_tasks
+    assert loaded.task_rng.bit_generator.state == model.task_rng.bit_generator.state
+    if algo is ProMP:
+        saved_state = model.policy.optimizer.state_dict()["state"]
+        loaded_state = loaded.policy.optimizer.state_dict()["state"]
+        assert saved_state and all(
+            th.equal(saved_state[key]["exp_avg"], loaded_state[key]["exp_avg"]) for key in saved_state
+        )
+    returns = []
+    for agent in (model, loaded):
+        agent.set_random_seed(3)
+        returns.append(agent.adapt(model.env, n_episodes=2, task={"goal": (0.2, 0.4)}))
+    np.testing.assert_array_equal(*returns)
+    # training goes on the same way: the task draws continue where the saved model stopped
+    for agent in (model, loaded):
+        agent.set_random_seed(4)
+        agent.learn(1, reset_num_timesteps=False)
+    th.testing.assert_close(next(model.policy.parameters()), next(loaded.policy.parameters()))
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_evaluate_adaptation_measures_inner_steps(algo: type, tiny_gradient_meta: Callable[..., Any]) -> None:
+    model = tiny_gradient_meta(algo, adaptation_rollouts=2)
+    tasks = [{"goal": (0.5, 0.5)}, {"goal": (-0.5, 0.2)}, {"goal": (0.1, -0.9)}]
+    result = evaluate_adaptation(model, model.env, n_episodes=2, tasks=tasks)
+    assert result.returns.shape == (3, 2) and result.latents.shape == (1, 3, 0)
+    model.set_random_seed(0)
+    alone = model.adaptation_returns(model.env, tasks[2], 2)[0]
+    assert np.all(result.returns < 0) and alone.shape == (2,)
+    with pytest.raises(ValueError, match="fine_tune_steps"):
+        evaluate_adaptation(model, model.env, n_episodes=2, tasks=tasks, fine_tune_steps=1)
+
+
+def test_an_env_without_the_task_api_is_refused() -> None:
+    with pytest.raises(ValueError, match="task API"):
+        MAML("Pendulum-v1")
+
+
+def test_a_discrete_action_space_is_refused() -> None:
+    with pytest.raises(AssertionError, match="Box"):
+        ProMP("CartPole-v1")
+
+
+def test_loading_another_algorithms_zip_is_refused(tmp_path: Path, tiny_kwargs: Callable[..., dict]) -> None:
+    DTSInfer("MultiTaskPointNav-v0", **tiny_kwargs()).save(tmp_path / "dtsinfer")
+    with pytest.raises(ValueError, match="not saved by MAML"):
+        MAML.load(tmp_path / "dtsinfer")
+
+
+def test_loading_on_another_task_family_is_refused(tmp_path: Path, tiny_gradient_meta: Callable[..., Any]) -> None:
+    tiny_gradient_meta(MAML).save(tmp_path / "maml")
+    with pytest.raises(ValueError, match="keys"):
+        MAML.load(tmp_path / "maml", env=gym.make("MultiTaskCheetahVel-v0"))
+
+
+@pytest.mark.parametrize(
+    ("name", "value"),
+    [
+        ("inner_lr", 0.0),
+        ("meta_batch_size", 0),
+        ("rollouts_per_task", 1.5),
+        ("inner_steps", 0),
+        ("gamma", 1.5),
+        ("gae_lambda", -0.1),
+        ("adaptation_rollouts", 0),
+    ],
+)
+@pytest.mark.parametrize("algo", ALGOS)
+def test_bad_shared_arguments_are_refused(algo: type, name: str, value: float) -> None:
+    with pytest.raises(ValueError, match=name):
+        algo("MultiTaskPointNav-v0", **{name: value})
