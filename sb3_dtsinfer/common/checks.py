@@ -39,6 +39,25 @@ def check_positive(name: str, value: Any) -> float:
     return number
 
 
+def check_positive_int(name: str, value: Any) -> int:
+    """``value`` as an int; ``ValueError`` unless it is an integer ``>= 1``."""
+    try:
+        whole = not isinstance(value, bool) and int(value) == value
+    except (TypeError, ValueError, OverflowError):
+        whole = False
+    if not whole or value < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    return int(value)
+
+
+def check_unit_interval(name: str, value: Any, include_zero: bool) -> float:
+    """``value`` as a float; ``ValueError`` unless in ``(0, 1]`` (or ``[0, 1]`` with ``include_zero``)."""
+    number = check_finite(name, value)
+    if not (0 <= number <= 1 if include_zero else 0 < number <= 1):
+        raise ValueError(f"{name} must be in {'[0, 1]' if include_zero else '(0, 1]'}, got {value}")
+    return number
+
+
 def check_finite_rows(field: str, values: np.ndarray, step: int) -> None:
     """``ValueError`` naming the environments whose ``field`` holds NaN or inf (one row per environment).
 

@@ -37,30 +37,15 @@ from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_dtsinfer.common.base_class import check_saved_model, policy_and_env
-from sb3_dtsinfer.common.checks import check_finite, check_positive
+from sb3_dtsinfer.common.checks import check_positive, check_positive_int, check_unit_interval
 from sb3_dtsinfer.common.env_utils import as_vec_env, check_same_task_family, train_tasks_of
-from sb3_dtsinfer.common.rollouts import TaskRollouts, collect_task_rollouts
+from sb3_dtsinfer.common.rollouts import StepCallback, TaskRollouts, collect_task_rollouts
 from sb3_dtsinfer.envs.base import Task
 from sb3_dtsinfer.maml.policies import MetaGaussianPolicy, Parameters
 
 #: ``batch[k][j]``: the rollouts of meta-batch task ``j`` after ``k`` inner steps (``k = inner_steps``: post-update).
 MetaBatch = list[list[TaskRollouts]]
 SelfGradientMeta = TypeVar("SelfGradientMeta", bound="GradientMetaAlgorithm")
-
-
-def check_positive_int(name: str, value: Any) -> int:
-    """``value`` as an int; ``ValueError`` unless it is an integer ``>= 1``."""
-    if isinstance(value, bool) or int(value) != value or value < 1:
-        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    return int(value)
-
-
-def check_unit_interval(name: str, value: Any, include_zero: bool) -> float:
-    """``value`` as a float; ``ValueError`` unless in ``(0, 1]`` (or ``[0, 1]`` with ``include_zero``)."""
-    number = check_finite(name, value)
-    if not (0 <= number <= 1 if include_zero else 0 < number <= 1):
-        raise ValueError(f"{name} must be in {'[0, 1]' if include_zero else '(0, 1]'}, got {value}")
-    return number
 
 
 def detached(parameters: Parameters) -> Parameters:
@@ -211,11 +196,13 @@ class GradientMetaAlgorithm(BaseAlgorithm):
             for name, value, gradient in zip(names, values, gradients, strict=True)
         }
 
-    def adapted_parameters(self, parameters: Parameters, rollouts: Sequence[TaskRollouts]) -> Parameters:
-        """The parameters after one differentiable inner step on each of ``rollouts`` in turn (the outer objective's
-        path from theta to the task's adapted parameters)."""
+    def adapted_parameters(
+        self, parameters: Parameters, rollouts: Sequence[TaskRollouts], create_graph: bool = True
+    ) -> Parameters:
+        """The parameters after one inner step on each of ``rollouts`` in turn: the outer objective's path from theta
+        to the task's adapted parameters (differentiable in theta with ``create_graph``)."""
         for step_rollouts in rollouts:
-            parameters = self.inner_step(parameters, step_rollouts, create_graph=True)
+            parameters = self.inner_step(parameters, step_rollouts, create_graph=create_graph)
         return parameters
 
     def sampling_step(self, parameters: Parameters, rollouts: TaskRollouts) -> Parameters:
@@ -265,7 +252,12 @@ class GradientMetaAlgorithm(BaseAlgorithm):
         return batch
 
     def _collect(
-        self, env: VecEnv, parameters: Parameters, task: Task | None, n_rollouts: int, on_step: Any = None
+        self,
+        env: VecEnv,
+        parameters: Parameters,
+        task: Task | None,
+        n_rollouts: int,
+        on_step: StepCallback | None = None,
     ) -> TaskRollouts | None:
         return collect_task_rollouts(
             env,

@@ -6,8 +6,8 @@ from typing import Any
 
 import torch as th
 
-from sb3_dtsinfer.common.checks import check_non_negative, check_positive
-from sb3_dtsinfer.common.gradient_meta import GradientMetaAlgorithm, MetaBatch, check_positive_int
+from sb3_dtsinfer.common.checks import check_non_negative, check_positive, check_positive_int
+from sb3_dtsinfer.common.gradient_meta import GradientMetaAlgorithm, MetaBatch
 from sb3_dtsinfer.common.rollouts import TaskRollouts
 from sb3_dtsinfer.common.trpo import trpo_step
 from sb3_dtsinfer.maml.policies import Parameters
@@ -79,12 +79,7 @@ class MAML(GradientMetaAlgorithm):
         losses, kls = [], []
         for task_index, post_update in enumerate(batch[-1]):
             pre_update = [step_rollouts[task_index] for step_rollouts in batch[:-1]]
-            if create_graph:
-                adapted = self.adapted_parameters(meta_parameters, pre_update)
-            else:
-                adapted = meta_parameters
-                for rollouts in pre_update:
-                    adapted = self.inner_step(adapted, rollouts, create_graph=False)
+            adapted = self.adapted_parameters(meta_parameters, pre_update, create_graph)
             ratio = th.exp(self.log_likelihoods(adapted, post_update) - post_update.log_probs)
             losses.append(-(ratio * post_update.advantages).mean())
             kls.append(self.mean_kl(adapted, post_update))

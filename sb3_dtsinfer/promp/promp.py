@@ -7,8 +7,8 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from sb3_dtsinfer.common.checks import check_non_negative, check_positive
-from sb3_dtsinfer.common.gradient_meta import GradientMetaAlgorithm, MetaBatch, check_positive_int
+from sb3_dtsinfer.common.checks import check_non_negative, check_positive, check_positive_int
+from sb3_dtsinfer.common.gradient_meta import GradientMetaAlgorithm, MetaBatch
 from sb3_dtsinfer.common.rollouts import TaskRollouts
 from sb3_dtsinfer.maml.policies import Parameters
 

@@ -138,6 +138,8 @@ def test_loading_on_another_task_family_is_refused(tmp_path: Path, tiny_gradient
         ("inner_lr", 0.0),
         ("meta_batch_size", 0),
         ("rollouts_per_task", 1.5),
+        ("rollouts_per_task", "many"),
+        ("meta_batch_size", None),
         ("inner_steps", 0),
         ("gamma", 1.5),
         ("gae_lambda", -0.1),
