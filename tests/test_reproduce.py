@@ -191,14 +191,18 @@ def test_an_interrupted_run_is_not_recorded(tmp_path, monkeypatch) -> None:
 
 def test_ctrl_c_cancels_queued_runs_and_stops_running_ones(tmp_path) -> None:
     """The first Ctrl-C while runs train: the queued one never starts and the running worker is gone within seconds."""
-    import _thread
+    import os
+    import signal
     import threading
     import time
 
     from sb3_dtsinfer.reproduce.execute import _execute
 
     specs = [RunSpec(algo, POINT, seed, "smoke") for algo in ("dtsinfer", "td3") for seed in (0, 1)]
-    timer = threading.Timer(8.0, _thread.interrupt_main)  # Ctrl-C while the first run trains
+    # Ctrl-C while the first run trains: a real SIGINT, which wakes the main thread's wait on the pool at once.
+    # (``_thread.interrupt_main`` only sets a flag, which the thread blocked on the pool sees when a result arrives:
+    # measured 19.8 s instead of 8 s after the gradient-meta tests, and never in two full-suite runs)
+    timer = threading.Timer(8.0, os.kill, (os.getpid(), signal.SIGINT))
     timer.start()
     start = time.perf_counter()
     with pytest.raises(KeyboardInterrupt):

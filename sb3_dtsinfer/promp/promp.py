@@ -35,7 +35,8 @@ class ProMP(GradientMetaAlgorithm):
     Defaults are the reference's MuJoCo runs (``ppo_run_all.py``): a 64-64 tanh policy, inner lr 0.1, 20 trajectories
     per task, 40 tasks, outer Adam lr 1e-3, 5 outer steps, clip 0.3, a fixed inner KL penalty 5e-4, the linear
     feature baseline, GAE lambda 1. Departures: the unit-box actions and the fixed training split of
-    :class:`~sb3_dtsinfer.maml.MAML`.
+    :class:`~sb3_dtsinfer.maml.MAML`, and episodes of the envs' 200 steps (the reference's HalfCheetah runs use 100,
+    its Ant and point runs 200).
 
     :param policy: see :class:`~sb3_dtsinfer.common.gradient_meta.GradientMetaAlgorithm`
     :param env: a multi-task env
