@@ -3,8 +3,9 @@
 # step with lr 0.1 on 20 trajectories per task, 40 tasks per iteration, TRPO with max KL 0.01, 10 CG iterations,
 # damping 1e-5, a 15-step line search with ratio 0.8, the linear feature baseline, GAE lambda 1.
 # One iteration is 40 tasks x 20 trajectories x 2 (before and after the inner step) x 200 steps = 320k env steps;
-# the budget is pytorch-maml-rl's 500 iterations (1.6e8 steps): these methods need about 1e8 steps in their papers,
-# two orders of magnitude more than DTSInfer's 1e6. 20 envs: one wave of a task's 20 trajectories at once.
+# the budget is pytorch-maml-rl's 500 iterations (1.6e8 steps here; 8e7 with its 100-step HalfCheetah episodes):
+# these methods need about 1e8 steps in their papers, two orders of magnitude more than DTSInfer's 1e6.
+# 20 envs: one wave of a task's 20 trajectories at once.
 # MetaEvalCallback: an adaptation "episode" of MAML is a batch of 20 trajectories, an inner step after each, so
 # meta_eval/return_ep1 is the return before any step and return_ep3 after two.
 

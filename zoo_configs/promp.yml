@@ -3,8 +3,9 @@
 # LVC inner step with lr 0.1 on 20 trajectories per task, 40 tasks per iteration, 5 outer Adam steps with lr 1e-3 on
 # the clipped objective (clip 0.3), a fixed inner KL penalty 5e-4, the linear feature baseline, GAE lambda 1.
 # One iteration is 40 tasks x 20 trajectories x 2 (before and after the inner step) x 200 steps = 320k env steps;
-# the budget is the reference's 1001 iterations (3.2e8 steps): these methods need about 1e8 steps in their
-# papers, two orders of magnitude more than DTSInfer's 1e6. 20 envs: one wave of a task's 20 trajectories at once.
+# the budget is the reference's 1001 iterations (3.2e8 steps here; 1.6e8 with its 100-step HalfCheetah episodes):
+# these methods need about 1e8 steps in their papers, two orders of magnitude more than DTSInfer's 1e6.
+# 20 envs: one wave of a task's 20 trajectories at once.
 # MetaEvalCallback: an adaptation "episode" of ProMP is a batch of 20 trajectories, an inner step after each, so
 # meta_eval/return_ep1 is the return before any step and return_ep3 after two.
 
