@@ -189,7 +189,7 @@ def test_an_interrupted_run_is_not_recorded(tmp_path, monkeypatch) -> None:
     assert not list(tmp_path.rglob("result.json"))
 
 
-def test_ctrl_c_cancels_queued_runs_and_stops_running_ones(tmp_path) -> None:
+def test_ctrl_c_cancels_queued_runs_and_stops_running_ones(tmp_path, request) -> None:
     """The first Ctrl-C while runs train: the queued one never starts and the running worker is gone within seconds."""
     import os
     import signal
@@ -203,6 +203,10 @@ def test_ctrl_c_cancels_queued_runs_and_stops_running_ones(tmp_path) -> None:
     # (``_thread.interrupt_main`` only sets a flag, which the thread blocked on the pool sees when a result arrives:
     # measured 19.8 s instead of 8 s after the gradient-meta tests, and never in two full-suite runs)
     timer = threading.Timer(8.0, os.kill, (os.getpid(), signal.SIGINT))
+    # Python's own SIGINT handler: in the full suite an earlier test leaves SIGINT ignored (measured: the handler
+    # was SIG_IGN here, and the four runs finished untouched)
+    previous_handler = signal.signal(signal.SIGINT, signal.default_int_handler)
+    request.addfinalizer(lambda: signal.signal(signal.SIGINT, previous_handler))
     timer.start()
     start = time.perf_counter()
     with pytest.raises(KeyboardInterrupt):
