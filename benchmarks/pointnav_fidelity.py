@@ -13,11 +13,16 @@ Variants (DTSInfer on ``MultiTaskPointNav-v0``, nets 128-128, one torch thread, 
 - ``rank_one_no_prior``: the same with ``use_meta_prior=False``;
 - ``rank_one_step``: rank-one factors with ``context_update="step"`` (the posterior re-inferred after every
   transition, the paper's ``z_ct``), so that the first episode can turn toward the goal while it runs;
+- ``rank_one_test_step``: trained as ``rank_one``, tested with ``test_context_update="step"`` (the posterior
+  re-inferred after every transition at meta-test only); ``rank_one_no_prior_test_step``: the same without the
+  meta prior;
 - ``bf16``: the defaults with ``precision="bf16"`` (bfloat16 autocast in the gradient steps), against ``default``;
 - ``oracle``: the goal in the observation (``oracle=True``) and task inference, state inference and the meta prior
   off: TD3 (with DTSInfer's ``action_l2``) that sees the task, the upper bound.
 
-Each run trains ``--steps`` steps, saves ``<out>/<variant>_seed<k>.zip`` (not committed) and writes
+Each run trains ``--steps`` steps (or, with ``--reuse VARIANT``, loads ``<out>/VARIANT_seed<k>.zip``: for a
+variant that trains as ``VARIANT`` and differs only at meta-test), saves ``<out>/<variant>_seed<k>.zip`` (not
+committed) and writes
 ``<out>/<variant>_seed<k>.json``: the adaptation curve on the 20 held-out goals (5 episodes from the prior,
 posterior sampling, deterministic actions), its per-task returns, the task read-out R^2 of the final posterior
 means, and the posterior std of training (``sample_batch_posterior`` on 50 meta-batches) beside those the agent acts
@@ -49,13 +54,21 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "rank_one": {"policy_kwargs": {"task_factor": "rank_one"}},
     "rank_one_no_prior": {"policy_kwargs": {"task_factor": "rank_one"}, "use_meta_prior": False},
     "rank_one_step": {"policy_kwargs": {"task_factor": "rank_one"}, "context_update": "step"},
+    "rank_one_test_step": {"policy_kwargs": {"task_factor": "rank_one"}, "test_context_update": "step"},
+    "rank_one_no_prior_test_step": {
+        "policy_kwargs": {"task_factor": "rank_one"},
+        "use_meta_prior": False,
+        "test_context_update": "step",
+    },
     "bf16": {"precision": "bf16"},
     "oracle": {"use_task_inference": False, "use_state_inference": False, "use_meta_prior": False},
 }
+#: settings that act only at meta-test: a variant that differs from another only in them may reuse its model
+TEST_TIME_SETTINGS = ("test_context_update",)
 
 
-def posterior_std(model: DTSInfer, tasks: list[dict]) -> dict[str, float]:
-    """Mean posterior std of training contexts and of the acting posteriors after 1 and 2 episodes of context."""
+def training_posterior_std(model: DTSInfer) -> float:
+    """Mean posterior std of training contexts (``sample_batch_posterior`` on 50 meta-batches of the replay buffer)."""
     with th.no_grad():
         training = [
             model.sample_batch_posterior(model.replay_buffer.sample_tasks(model.task_batch_size))
@@ -63,7 +76,12 @@ def posterior_std(model: DTSInfer, tasks: list[dict]) -> dict[str, float]:
             .mean(1)
             for _ in range(50)
         ]
-    stds = {"training": float(th.cat(training).mean())}
+    return float(th.cat(training).mean())
+
+
+def acting_posterior_std(model: DTSInfer, tasks: list[dict]) -> dict[str, float]:
+    """Mean posterior std that the agent acts on after 1 and 2 episodes of context (meta-test updates)."""
+    stds = {}
     env = as_vec_env(gym.make(POINT))
     for n_episodes in (1, 2):
         with model.separate_task_inference():
@@ -73,6 +91,22 @@ def posterior_std(model: DTSInfer, tasks: list[dict]) -> dict[str, float]:
                 per_task.append(float(model.posterior()[1].sqrt().mean()))
         stds[f"acting_after_{n_episodes}_episodes"] = float(np.mean(per_task))
     return stds
+
+
+def reused_model(trained_as: str, variant: str, seed: int, folder: Path) -> tuple[DTSInfer, dict[str, Any]]:
+    """The model that ``trained_as`` saved for ``seed``, with ``variant``'s meta-test settings, and its record.
+
+    ``ValueError`` unless the two variants differ only in :data:`TEST_TIME_SETTINGS` (they then train identically).
+    """
+    training = {key: value for key, value in VARIANTS[variant].items() if key not in TEST_TIME_SETTINGS}
+    if training != VARIANTS[trained_as]:
+        raise ValueError(f"{variant} does not train as {trained_as}: it cannot reuse its model")
+    name = f"{trained_as}_seed{seed}"
+    model = DTSInfer.load(folder / f"{name}.zip", device="cpu")
+    for key in TEST_TIME_SETTINGS:
+        setattr(model, key, VARIANTS[variant].get(key))
+    model._check_arguments()
+    return model, json.loads((folder / f"{name}.json").read_text())
 
 
 def markdown_table(folder: Path) -> str:
@@ -109,6 +143,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100_000)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/fidelity"))
     parser.add_argument("--table", action="store_true", help="print the table of the results in --out, run nothing")
+    parser.add_argument("--reuse", choices=sorted(VARIANTS), help="load this variant's saved model of SEED instead")
     args = parser.parse_args()
     if args.table:
         print(markdown_table(args.out))
@@ -120,21 +155,27 @@ def main() -> None:
     oracle = args.variant == "oracle"
     variant = dict(VARIANTS[args.variant])
     policy_kwargs = {"net_arch": [128, 128], **variant.pop("policy_kwargs", {})}
-    model = DTSInfer(
-        "MlpPolicy", gym.make(POINT, oracle=oracle), seed=args.seed, policy_kwargs=policy_kwargs, **variant
-    )
-    start = time.perf_counter()
-    model.learn(args.steps)
-    seconds = time.perf_counter() - start
     name = f"{args.variant}_seed{args.seed}"
-    model.save(args.out / f"{name}.zip")
+    if args.reuse:
+        model, trained = reused_model(args.reuse, args.variant, args.seed, args.out)
+        seconds, training_std = trained["train_seconds"], trained["posterior_std"]["training"]
+    else:
+        model = DTSInfer(
+            "MlpPolicy", gym.make(POINT, oracle=oracle), seed=args.seed, policy_kwargs=policy_kwargs, **variant
+        )
+        start = time.perf_counter()
+        model.learn(args.steps)
+        seconds = time.perf_counter() - start
+        model.save(args.out / f"{name}.zip")
+        training_std = training_posterior_std(model) if model.uses_task_inference else None
     eval_env = gym.make(POINT, oracle=oracle)
     tasks = eval_env.unwrapped.test_tasks
     result = evaluate_adaptation(model, eval_env, n_episodes=5, tasks=tasks)
     record: dict[str, Any] = {
         "variant": args.variant,
         "seed": args.seed,
-        "steps": args.steps,
+        "steps": model.num_timesteps,
+        **({"model": f"{args.reuse}_seed{args.seed}.zip"} if args.reuse else {}),
         "train_seconds": round(seconds, 1),
         "returns_by_episode": result.mean.round(2).tolist(),
         "per_task_returns": result.returns.round(2).tolist(),
@@ -143,7 +184,7 @@ def main() -> None:
     if model.uses_task_inference:
         goals = np.array([task["goal"] for task in tasks])
         record["task_readout_r2"] = task_readout_r2(result.latents[0], goals)
-        record["posterior_std"] = posterior_std(model, tasks)
+        record["posterior_std"] = {"training": training_std, **acting_posterior_std(model, tasks)}
     (args.out / f"{name}.json").write_text(json.dumps(record, indent=1))
     print(json.dumps({key: value for key, value in record.items() if key != "per_task_returns"}))
 

@@ -104,6 +104,7 @@ def test_loading_another_algorithm_s_zip_names_it(algo: type, zip_name: str, mes
         ({"episodes_per_task": 0}, "episodes_per_task must be >= 1"),
         ({"kl_weight": -1.0}, "kl_weight must be >= 0"),
         ({"context_update": "bogus"}, "context_update must be one of"),
+        ({"test_context_update": "bogus"}, "test_context_update must be one of"),
     ],
 )
 def test_load_overrides_pass_the_constructor_checks(overrides: dict[str, Any], message: str, saved) -> None:

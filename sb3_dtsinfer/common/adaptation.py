@@ -2,7 +2,8 @@
 
 :func:`run_posterior_episodes` is how DTSInfer and PEARL adapt (``model.adapt``, and every evaluation): start from
 the prior, run episodes one after another on a task, and update the posterior from every collected transition,
-between episodes (``context_update="episode"``) or after every step (``"step"``), as in training.
+between episodes (``"episode"``) or after every step (``"step"``), as the agent's ``adaptation_context_update``
+says (its ``test_context_update``, by default the ``context_update`` of training).
 
 The baselines without task inference adapt through :class:`EpisodicAgent`: a plain SB3 model (the TD3 baseline) runs
 the episodes unchanged, a recurrent one on :class:`~sb3_dtsinfer.envs.RL2Wrapper` (RL^2) keeps its hidden state
@@ -37,7 +38,8 @@ def run_posterior_episodes(
 ) -> np.ndarray:
     """Run ``n_episodes`` episodes on every sub-env from the prior, feeding every transition to its posterior.
 
-    The posterior is updated after every step with ``context_update="step"``, else between episodes. Each episode
+    The posterior is updated after every step when ``agent.adaptation_context_update`` is ``"step"``, else between
+    episodes. Each episode
     acts on ``mean + std * eps`` (``sample_latent``, one ``eps`` per episode, PEARL's posterior sampling) or on the
     mean. With ``exploration_episodes=N`` (PEARL's evaluation: 2) the first ``N`` episodes act on prior samples (a
     fresh one per episode, as the reference's sampler draws ``z`` after each trajectory) and only collect context;
@@ -58,7 +60,7 @@ def run_posterior_episodes(
     """
     n_envs = env.num_envs
     set_tasks(env, tasks)
-    agent.reset_task_inference(n_envs)
+    agent.reset_task_inference(n_envs, agent.adaptation_context_update)
     returns = np.zeros((n_envs, n_episodes))
     collected: list[tuple[np.ndarray, ...]] = []
     fine_tune_after = max(exploration_episodes, 1) - 1

@@ -76,10 +76,12 @@ def check_meta_arguments(
     batch_size: int,
     context_sampling: str = "uniform",
     inner_loop: str = "multitask",
+    test_context_update: str | None = None,
 ) -> None:
     """``ValueError`` for shared meta-RL arguments out of range."""
     for name, value, allowed in (
         ("context_update", context_update, CONTEXT_UPDATES),
+        ("test_context_update", test_context_update, (None, *CONTEXT_UPDATES)),
         ("context_sampling", context_sampling, CONTEXT_SAMPLINGS),
         ("inner_loop", inner_loop, INNER_LOOPS),
     ):
@@ -152,7 +154,10 @@ class MetaRLAlgorithm:
     :param policy: the policy (or an env id: then ``"MlpPolicy"`` and that env)
     :param env: the training env, an env id, or ``None``
     :param episodes_per_task: episodes of one visit to a training task
-    :param context_update: ``"episode"`` or ``"step"`` (see :class:`TaskPosterior`)
+    :param context_update: ``"episode"`` or ``"step"`` (see :class:`TaskPosterior`): how the posterior is updated
+        while training collects data, and so which context sizes training draws (:meth:`acting_context_sizes`)
+    :param test_context_update: how it is updated at meta-test (:meth:`adapt`, ``evaluate_adaptation``,
+        ``MetaEvalCallback``); ``None``: as ``context_update``
     :param task_batch_size: tasks per gradient step
     :param context_batch_size: context transitions per task per gradient step
     :param context_capacity: transitions kept per task in the context buffer ``B_C`` (``None``: a whole visit,
@@ -178,6 +183,8 @@ class MetaRLAlgorithm:
     policy_aliases: dict[str, Any]
     #: whether ``batch_size`` counts RL transitions per task of the meta-batch (PEARL) instead of in all
     batch_size_per_task: bool = False
+    #: class default for models saved before the option existed (``load`` sets the saved value)
+    test_context_update: str | None = None
 
     def __init__(
         self,
@@ -192,6 +199,7 @@ class MetaRLAlgorithm:
         require_tasks: bool,
         context_sampling: str = "uniform",
         inner_loop: str = "multitask",
+        test_context_update: str | None = None,
         replay_buffer_class: type | None = None,
         precision: str = "float32",
         _init_setup_model: bool = True,
@@ -211,6 +219,7 @@ class MetaRLAlgorithm:
             algorithm_kwargs.get("batch_size", 256) * (task_batch_size if self.batch_size_per_task else 1),
             context_sampling,
             inner_loop,
+            test_context_update,
         )
         env = maybe_make_env(env, algorithm_kwargs.get("verbose", 0))
         if env is not None:
@@ -221,6 +230,7 @@ class MetaRLAlgorithm:
         )
         self.episodes_per_task = int(episodes_per_task)
         self.context_update = context_update
+        self.test_context_update = test_context_update
         self.task_batch_size = int(task_batch_size)
         self.context_batch_size = int(context_batch_size)
         self.context_sampling = context_sampling
@@ -247,6 +257,7 @@ class MetaRLAlgorithm:
             self.batch_size * (self.task_batch_size if self.batch_size_per_task else 1),  # type: ignore[attr-defined]
             self.context_sampling,
             self.inner_loop,
+            self.test_context_update,
         )
         for name in ("tau", "gamma"):
             value = check_finite(name, getattr(self, name))
@@ -437,9 +448,17 @@ class MetaRLAlgorithm:
         if self._vec_normalize_env is not None:
             self._last_original_obs = self._vec_normalize_env.get_original_obs()
 
-    def reset_task_inference(self, n_envs: int) -> None:
-        """A fresh :attr:`task_posterior` for ``n_envs`` environments, all at the prior."""
-        self.task_posterior = TaskPosterior(n_envs, self.z_c_dim, self.context_update, self.device)
+    @property
+    def adaptation_context_update(self) -> str:
+        """How the posterior is updated at meta-test: ``test_context_update``, or else ``context_update``."""
+        return self.test_context_update or self.context_update
+
+    def reset_task_inference(self, n_envs: int, context_update: str | None = None) -> None:
+        """A fresh :attr:`task_posterior` for ``n_envs`` environments, all at the prior.
+
+        :param context_update: its update mode (default: training's ``context_update``)
+        """
+        self.task_posterior = TaskPosterior(n_envs, self.z_c_dim, context_update or self.context_update, self.device)
 
     def reset_posterior(self, env_indices: Sequence[int] | np.ndarray | None = None) -> None:
         """Forget the context of the given environments (all by default)."""

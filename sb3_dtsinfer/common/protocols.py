@@ -84,8 +84,12 @@ class TaskInferenceAgent(AdaptingAgent, Protocol):
         """Gradient steps of the training loss on one task's transitions ``(s, a, r, s', done)``."""
         ...
 
-    def reset_task_inference(self, n_envs: int) -> None:
-        """A fresh posterior for ``n_envs`` environments, all at the prior."""
+    #: how the posterior is updated at meta-test (``"episode"`` or ``"step"``)
+    adaptation_context_update: str
+
+    def reset_task_inference(self, n_envs: int, context_update: str | None = None) -> None:
+        """A fresh posterior for ``n_envs`` environments, all at the prior (updated as ``context_update`` says;
+        default: as in training)."""
         ...
 
     def observe_context(

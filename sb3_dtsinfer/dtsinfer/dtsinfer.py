@@ -89,8 +89,13 @@ class DTSInfer(MetaRLAlgorithm, TD3):
     :param context_batch_size: context transitions per task per gradient step
     :param context_capacity: transitions kept per task in the context buffer ``B_C`` (``None``: one whole visit,
         ``episodes_per_task`` times the env's episode length)
-    :param context_update: ``"episode"`` (default, PEARL): re-infer ``z_c`` between episodes; ``"step"``: after every
-        transition (the paper's ``z_ct``). On PointNav "episode" adapted better (``docs/pointnav_investigation.md``)
+    :param context_update: how ``z_c`` is re-inferred while training collects data: ``"episode"`` (default, PEARL)
+        between episodes, ``"step"`` after every transition (the paper's ``z_ct``). It also sets the context sizes
+        that training draws (whole episodes, or any number of steps). Trained with ``"step"`` the posteriors read
+        the task less well (``docs/pointnav_investigation.md``, section 10)
+    :param test_context_update: how ``z_c`` is re-inferred at meta-test (``adapt``, ``evaluate_adaptation``,
+        ``MetaEvalCallback``); ``None`` (default): as ``context_update``. Trained with ``"episode"`` and tested with
+        ``"step"``, rank-one factors reached the oracle's level on PointNav from the 2nd episode (section 11)
     :param context_sampling: how training draws each task's context: ``"visit"`` (default) the first transitions
         of the task's visit, a whole number of episodes as the agent acts on them, drawn without replacement (the
         posteriors of training and acting then match); ``"uniform"``: ``context_batch_size`` transitions of the
@@ -153,6 +158,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         context_batch_size: int = 32,
         context_capacity: int | None = None,
         context_update: str = "episode",
+        test_context_update: str | None = None,
         context_sampling: str = "visit",
         inner_loop: str = "multitask",
         precision: str = "float32",
@@ -185,6 +191,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
             env,
             episodes_per_task=episodes_per_task,
             context_update=context_update,
+            test_context_update=test_context_update,
             task_batch_size=task_batch_size,
             context_batch_size=context_batch_size,
             context_capacity=context_capacity,

@@ -176,6 +176,8 @@ class PEARL(MetaRLAlgorithm, SAC):
     :param context_capacity: transitions kept per task in its encoder buffer (``None``: a whole visit)
     :param context_sampling: ``"uniform"`` (PEARL's reference): ``context_batch_size`` transitions of the encoder
         buffer with replacement; ``"visit"``: as DTSInfer's default (see :class:`~sb3_dtsinfer.DTSInfer`)
+    :param test_context_update: how the posterior is re-inferred at meta-test: ``None`` (default, the reference)
+        between episodes, as in training; ``"step"``: after every transition (see :class:`~sb3_dtsinfer.DTSInfer`)
     :param precision: arithmetic of the gradient steps: ``"float32"`` (default) or ``"bf16"`` (bfloat16 autocast,
         see :class:`~sb3_dtsinfer.DTSInfer`)
     :param schedule: the collection and training schedule (:data:`SCHEDULES`)
@@ -226,6 +228,7 @@ class PEARL(MetaRLAlgorithm, SAC):
         context_batch_size: int = 100,
         context_capacity: int | None = None,
         context_sampling: str = "uniform",
+        test_context_update: str | None = None,
         precision: str = "float32",
         schedule: str = "reference",
         initial_episodes: int | None = None,
@@ -284,6 +287,7 @@ class PEARL(MetaRLAlgorithm, SAC):
             env,
             episodes_per_task=episodes_per_task,
             context_update="episode",
+            test_context_update=test_context_update,
             task_batch_size=task_batch_size,
             context_batch_size=context_batch_size,
             context_capacity=context_capacity,

@@ -18,6 +18,41 @@ from sb3_dtsinfer.common.task_encoder import context_rows
 POINT = "MultiTaskPointNav-v0"
 
 
+def adapted_episode_latents(model: DTSInfer, n_episodes: int = 2) -> list[list[th.Tensor]]:
+    """The acting latent at every step of each adaptation episode on one held-out goal."""
+    latents: list[list[th.Tensor]] = [[] for _ in range(n_episodes)]
+    original_predict = model.predict
+
+    def recording_predict(obs: np.ndarray, deterministic: bool = False):
+        episode = int(model.task_posterior.n_transitions[0]) // 200
+        latents[episode].append(model.policy.task_latent.clone())
+        return original_predict(obs, deterministic=deterministic)
+
+    model.predict = recording_predict  # type: ignore[method-assign]
+    try:
+        evaluate_adaptation(model, gym.make(POINT), n_episodes, tasks=[{"goal": (0.5, -0.5)}])
+    finally:
+        del model.predict
+    return latents
+
+
+@pytest.mark.parametrize(("test_context_update", "distinct_per_episode"), [(None, 1), ("step", 200)])
+def test_test_context_update_sets_how_meta_test_reinfers(
+    tiny_kwargs, tmp_path: Path, test_context_update: str | None, distinct_per_episode: int
+) -> None:
+    """Trained with episode updates, tested with step updates: the latent follows every transition (the first
+    episode's too, from the prior on), where episode updates hold it for the whole episode."""
+    model = DTSInfer(POINT, **tiny_kwargs(test_context_update=test_context_update, learning_starts=100))
+    model.learn(200)
+    assert model.task_posterior.context_update == "episode", "training collects with context_update"
+    first, second = adapted_episode_latents(model)
+    for latents in (first, second):
+        assert len({tuple(z.flatten().tolist()) for z in latents}) == distinct_per_episode
+    assert model.task_posterior.context_update == "episode", "evaluation leaves training's posterior"
+    model.save(tmp_path / "model.zip")
+    assert DTSInfer.load(tmp_path / "model.zip").adaptation_context_update == (test_context_update or "episode")
+
+
 def test_context_capacity_is_one_visit_by_default(tiny_kwargs) -> None:
     assert DTSInfer(POINT, **tiny_kwargs(episodes_per_task=3)).context_capacity == 3 * 200
     assert DTSInfer(POINT, **tiny_kwargs(context_capacity=50)).context_capacity == 50
