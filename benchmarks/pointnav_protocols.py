@@ -1,7 +1,7 @@
 """Meta-test protocols on saved PointNav models: inference only, PEARL's exploration protocol, and fine-tuning.
 
 Usage: ``python benchmarks/pointnav_protocols.py MODEL.zip [MODEL.zip ...] [--fine-tune-steps 100]
-[--out benchmarks/results/fidelity/protocols.json]``
+[--test-context-update step] [--out benchmarks/results/fidelity/protocols.json]``
 
 For each model, on the 20 held-out goals (3 episodes from the prior, posterior sampling, deterministic actions):
 
@@ -11,6 +11,9 @@ For each model, on the 20 held-out goals (3 episodes from the prior, posterior s
 - ``fine_tune``: the posterior after the first episode *and* ``--fine-tune-steps`` gradient steps of the training
   loss on that episode's transitions, from the meta-parameters (``evaluate_adaptation(..., fine_tune_steps=K)``;
   the networks are put back after each goal).
+
+``--test-context-update step`` sets each loaded model's ``test_context_update`` first (the posterior re-inferred
+after every transition in all three protocols).
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("models", nargs="+", type=Path)
     parser.add_argument("--fine-tune-steps", type=int, default=100)
+    parser.add_argument("--test-context-update", choices=["episode", "step"], help="set on each loaded model")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/fidelity/protocols.json"))
     args = parser.parse_args()
     th.set_num_threads(1)
@@ -44,6 +48,7 @@ def main() -> None:
     for path in args.models:
         th.manual_seed(0)
         model = DTSInfer.load(path, device="cpu")
+        model.test_context_update = args.test_context_update or model.test_context_update
         env = gym.make(POINT)
         tasks = env.unwrapped.test_tasks
         record = {}
@@ -52,6 +57,7 @@ def main() -> None:
             result = evaluate_adaptation(model, env, n_episodes=3, tasks=tasks, **kwargs)
             record[name] = {"returns_by_episode": result.mean.round(2).tolist(), "seconds": time.perf_counter() - start}
         record["fine_tune_steps"] = args.fine_tune_steps
+        record["test_context_update"] = model.adaptation_context_update
         results[path.stem] = record
         print(path.stem, {name: value["returns_by_episode"] for name, value in record.items() if name in protocols})
         args.out.write_text(json.dumps(results, indent=1))

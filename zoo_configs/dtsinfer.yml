@@ -12,10 +12,11 @@
 MultiTaskPointNav-v0:
   n_timesteps: !!float 5e4  # the reproduction's "small" budget; 30k already shows adaptation
   policy: 'MlpPolicy'
-  # a 2-D task: small nets; rank-one Encoder1 factors (not the paper's diagonal ones): at 100k steps they reach
-  # -25 to -34 in adaptation episode 3 (3 seeds) where diagonal factors reach -82 to -169
-  # (docs/pointnav_investigation.md, section 8)
+  # a 2-D task: small nets; rank-one Encoder1 factors (not the paper's diagonal ones), trained with episode updates
+  # and re-inferred after every step at meta-test: at 100k steps adaptation episodes 2 / 3 reach -21.9 / -15.3
+  # (3 seeds; oracle -5.4), diagonal factors -164 / -118 (docs/pointnav_investigation.md, sections 8 and 11)
   policy_kwargs: "dict(net_arch=[128, 128], task_factor='rank_one')"
+  test_context_update: step
   callback:
     - sb3_dtsinfer.MetaEvalCallback:
         eval_env: MultiTaskPointNav-v0
