@@ -3,7 +3,9 @@
 Usage: ``python benchmarks/pointnav_fidelity.py VARIANT SEED [--steps 100000] [--out benchmarks/results/fidelity]``;
 ``python benchmarks/pointnav_fidelity.py --table [--out DIR]`` prints the markdown table of every result in ``DIR``.
 
-Variants (DTSInfer on ``MultiTaskPointNav-v0``, nets 128-128, one torch thread, else the package defaults):
+Variants (DTSInfer on ``MultiTaskPointNav-v0``, nets 128-128, one torch thread, else the package defaults; at
+meta-test the posterior is re-inferred as in training, as these variants were measured before
+``test_context_update`` existed, unless the variant sets it):
 
 - ``default``: the defaults (visit contexts, multi-task inner loop, meta prior);
 - ``paper``: ``inner_loop="paper"`` (Algorithm 1's per-task inner loop);
@@ -13,6 +15,7 @@ Variants (DTSInfer on ``MultiTaskPointNav-v0``, nets 128-128, one torch thread, 
 - ``rank_one_no_prior``: the same with ``use_meta_prior=False``;
 - ``rank_one_step``: rank-one factors with ``context_update="step"`` (the posterior re-inferred after every
   transition, the paper's ``z_ct``), so that the first episode can turn toward the goal while it runs;
+- ``default_test_step``: trained as ``default``, tested with ``test_context_update="step"``;
 - ``rank_one_test_step``: trained as ``rank_one``, tested with ``test_context_update="step"`` (the posterior
   re-inferred after every transition at meta-test only); ``rank_one_no_prior_test_step``: the same without the
   meta prior;
@@ -54,6 +57,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "rank_one": {"policy_kwargs": {"task_factor": "rank_one"}},
     "rank_one_no_prior": {"policy_kwargs": {"task_factor": "rank_one"}, "use_meta_prior": False},
     "rank_one_step": {"policy_kwargs": {"task_factor": "rank_one"}, "context_update": "step"},
+    "default_test_step": {"test_context_update": "step"},
     "rank_one_test_step": {"policy_kwargs": {"task_factor": "rank_one"}, "test_context_update": "step"},
     "rank_one_no_prior_test_step": {
         "policy_kwargs": {"task_factor": "rank_one"},
@@ -93,18 +97,30 @@ def acting_posterior_std(model: DTSInfer, tasks: list[dict]) -> dict[str, float]
     return stds
 
 
+def training_settings(variant: str) -> dict[str, Any]:
+    """The variant's settings less those that act only at meta-test."""
+    return {key: value for key, value in VARIANTS[variant].items() if key not in TEST_TIME_SETTINGS}
+
+
+def variant_kwargs(variant: str) -> dict[str, Any]:
+    """DTSInfer's keyword arguments of ``variant``: nets 128-128, and meta-test updates as the variant was measured
+    (those without ``test_context_update`` before it existed: re-inferred as in training)."""
+    kwargs = {"test_context_update": None, **VARIANTS[variant]}
+    kwargs["policy_kwargs"] = {"net_arch": [128, 128], **kwargs.get("policy_kwargs", {})}
+    return kwargs
+
+
 def reused_model(trained_as: str, variant: str, seed: int, folder: Path) -> tuple[DTSInfer, dict[str, Any]]:
     """The model that ``trained_as`` saved for ``seed``, with ``variant``'s meta-test settings, and its record.
 
     ``ValueError`` unless the two variants differ only in :data:`TEST_TIME_SETTINGS` (they then train identically).
     """
-    training = {key: value for key, value in VARIANTS[variant].items() if key not in TEST_TIME_SETTINGS}
-    if training != VARIANTS[trained_as]:
+    if training_settings(variant) != training_settings(trained_as):
         raise ValueError(f"{variant} does not train as {trained_as}: it cannot reuse its model")
     name = f"{trained_as}_seed{seed}"
     model = DTSInfer.load(folder / f"{name}.zip", device="cpu")
     for key in TEST_TIME_SETTINGS:
-        setattr(model, key, VARIANTS[variant].get(key))
+        setattr(model, key, variant_kwargs(variant)[key])
     model._check_arguments()
     return model, json.loads((folder / f"{name}.json").read_text())
 
@@ -153,16 +169,12 @@ def main() -> None:
     th.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
     oracle = args.variant == "oracle"
-    variant = dict(VARIANTS[args.variant])
-    policy_kwargs = {"net_arch": [128, 128], **variant.pop("policy_kwargs", {})}
     name = f"{args.variant}_seed{args.seed}"
     if args.reuse:
         model, trained = reused_model(args.reuse, args.variant, args.seed, args.out)
         seconds, training_std = trained["train_seconds"], trained["posterior_std"]["training"]
     else:
-        model = DTSInfer(
-            "MlpPolicy", gym.make(POINT, oracle=oracle), seed=args.seed, policy_kwargs=policy_kwargs, **variant
-        )
+        model = DTSInfer("MlpPolicy", gym.make(POINT, oracle=oracle), seed=args.seed, **variant_kwargs(args.variant))
         start = time.perf_counter()
         model.learn(args.steps)
         seconds = time.perf_counter() - start

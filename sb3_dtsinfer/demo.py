@@ -27,13 +27,12 @@ from sb3_dtsinfer.envs import ENV_IDS
 from sb3_dtsinfer.plots import navigation_paths, plot_adaptation, plot_trajectories
 
 DEMO_ENV = "MultiTaskPointNav-v0"
-#: The demo's settings, those of the Zoo's PointNav entry: PointNav-sized nets, rank-one Encoder1 factors trained
-#: with episode updates and re-inferred after every step at meta-test (docs/pointnav_investigation.md, section 11),
-#: and a random-action warm-up (the default 10000 steps, shrunk to 40 % of shorter budgets) that covers many
-#: training tasks: without it the policy's own data hides the goal's direction (section 5).
+#: The demo's settings, those of the Zoo's PointNav entry: PointNav-sized nets, rank-one Encoder1 factors (with the
+#: default meta-test updates after every step, docs/pointnav_investigation.md, section 11), and a random-action
+#: warm-up (the default 10000 steps, shrunk to 40 % of shorter budgets) that covers many training tasks: without it
+#: the policy's own data hides the goal's direction (section 5).
 DEMO_KWARGS: dict[str, Any] = {
     "policy_kwargs": {"net_arch": [128, 128], "task_factor": "rank_one"},
-    "test_context_update": "step",
     "learning_starts": 10_000,
 }
 

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
+from stable_baselines3 import TD3
 
 from sb3_dtsinfer.reproduce import (
     BUDGET_STEPS,
@@ -114,7 +116,7 @@ def test_runs_on_a_local_ray_instance(smoke, tmp_path, capsys) -> None:
 
 def test_plans_and_hyperparameters(tmp_path) -> None:
     runs = plan_runs(["comparison", "noise"], "small", 2, None, None)
-    assert len(runs) == 6 * 3 * 2, "noise runs are comparison runs: each once"
+    assert len(runs) == 7 * 3 * 2, "noise runs are comparison runs: each once"
     assert plan_runs(["ablation"], "small", 1, ["td3"], None) == [RunSpec("td3", "MultiTaskCheetahVel-v0", 0, "small")]
     entry, steps = run_hyperparameters(RunSpec("dtsinfer_no_zc", "MultiTaskCheetahVel-v0", 0, "small"), tmp_path)
     assert steps == BUDGET_STEPS["small"]["MultiTaskCheetahVel-v0"] == 100_000 and entry["use_task_inference"] is False
@@ -136,6 +138,18 @@ def test_maml_smoke_run_end_to_end(tmp_path) -> None:
     results = main([*argv, "--out", str(tmp_path)])
     assert [r.spec.algo for r in results] == ["maml"] and len(results[0].returns["none"]) == 3
     assert "| maml |" in (tmp_path / "report.md").read_text()
+
+
+def test_oracle_smoke_run_trains_and_is_measured_on_envs_that_show_the_task(tmp_path) -> None:
+    argv = ["--experiment", "navigation", "--budget", "smoke", "--seeds", "1", "--algos", "oracle"]
+    results = main([*argv, "--out", str(tmp_path)])
+    assert [r.spec.algo for r in results] == ["oracle"] and len(results[0].returns["none"]) == 3
+    run = tmp_path / results[0].spec.folder
+    model = TD3.load(next((run / "logs").rglob(f"{POINT}.zip")), device="cpu")
+    assert model.observation_space.shape == (4,), "position and goal"
+    entry = yaml.safe_load((run / "hyperparams.yml").read_text())[POINT]
+    assert entry["callback"][0]["sb3_dtsinfer.MetaEvalCallback"]["env_kwargs"] == {"oracle": True}
+    assert "| oracle |" in (tmp_path / "report.md").read_text()
 
 
 def test_mean_and_bootstrap_interval() -> None:

@@ -1,6 +1,7 @@
 # DTSInfer hyperparameters for the RL Zoo: python -m sb3_dtsinfer.train --algo dtsinfer --env ENV_ID
 # Budgets follow the paper (1M steps on the MuJoCo families). Values not given here are DTSInfer's defaults
-# (docs/pointnav_investigation.md section 7): learning_starts 10000, context_update "episode", kl_weight 0.1,
+# (docs/pointnav_investigation.md section 7): learning_starts 10000, context_update "episode" (test_context_update
+# "step": re-inferred after every step at meta-test, section 11), kl_weight 0.1,
 # episodes_per_task 2, meta_tau 0.5, task_batch_size 8, context_batch_size 32, z_c size 5, z_s size 8.
 # Every entry runs sb3_dtsinfer.MetaEvalCallback (meta_eval/return_ep1..3 in the logs).
 # The ablations of Table II are flags on these entries (the Zoo keys entries by env id, so they are not entries):
@@ -13,10 +14,10 @@ MultiTaskPointNav-v0:
   n_timesteps: !!float 5e4  # the reproduction's "small" budget; 30k already shows adaptation
   policy: 'MlpPolicy'
   # a 2-D task: small nets; rank-one Encoder1 factors (not the paper's diagonal ones), trained with episode updates
-  # and re-inferred after every step at meta-test: at 100k steps adaptation episodes 2 / 3 reach -21.9 / -15.3
-  # (3 seeds; oracle -5.4), diagonal factors -164 / -118 (docs/pointnav_investigation.md, sections 8 and 11)
+  # and re-inferred after every step at meta-test (the default test_context_update): at 100k steps adaptation
+  # episodes 2 / 3 reach -21.9 / -15.3 (3 seeds; oracle -5.4), diagonal factors re-inferred between episodes
+  # -164 / -118 (docs/pointnav_investigation.md, sections 8 and 11)
   policy_kwargs: "dict(net_arch=[128, 128], task_factor='rank_one')"
-  test_context_update: step
   callback:
     - sb3_dtsinfer.MetaEvalCallback:
         eval_env: MultiTaskPointNav-v0

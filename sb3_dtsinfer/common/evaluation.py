@@ -12,6 +12,7 @@ import importlib
 import os
 from contextlib import nullcontext
 from dataclasses import dataclass, field
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -180,6 +181,7 @@ class MetaEvalCallback(BaseCallback):
     :param best_model_save_path: folder of ``best_model.zip`` (``None``: not saved)
     :param log_path: folder of ``evaluations.npz`` (``None``: not written)
     :param verbose: 1: print each evaluation
+    :param env_kwargs: with an env id: ``gym.make`` keyword arguments (e.g. ``{"oracle": True}``)
     """
 
     def __init__(
@@ -196,14 +198,15 @@ class MetaEvalCallback(BaseCallback):
         best_model_save_path: str | None = None,
         log_path: str | None = None,
         verbose: int = 1,
+        env_kwargs: dict[str, Any] | None = None,
     ) -> None:
         super().__init__(verbose)
         if isinstance(eval_env, str):
-            eval_env = gym.make(eval_env)
+            eval_env = gym.make(eval_env, **(env_kwargs or {}))
             if env_wrapper is not None:
                 eval_env = class_by_name(env_wrapper)(eval_env)
-        elif env_wrapper is not None:
-            raise ValueError("env_wrapper applies to an env id only: wrap the env yourself")
+        elif env_wrapper is not None or env_kwargs:
+            raise ValueError("env_wrapper and env_kwargs apply to an env id only: make and wrap the env yourself")
         self.eval_env = as_vec_env(eval_env)
         if n_episodes < 1:
             raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")

@@ -94,8 +94,10 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         that training draws (whole episodes, or any number of steps). Trained with ``"step"`` the posteriors read
         the task less well (``docs/pointnav_investigation.md``, section 10)
     :param test_context_update: how ``z_c`` is re-inferred at meta-test (``adapt``, ``evaluate_adaptation``,
-        ``MetaEvalCallback``); ``None`` (default): as ``context_update``. Trained with ``"episode"`` and tested with
-        ``"step"``, rank-one factors reached the oracle's level on PointNav from the 2nd episode (section 11)
+        ``MetaEvalCallback``): ``"step"`` (default) after every transition, ``"episode"`` between episodes (PEARL's
+        and the paper's evaluation), ``None``: as ``context_update``. Trained with ``"episode"`` and tested with
+        ``"step"``, rank-one factors reached the oracle's level on PointNav from the 2nd episode, and the first
+        episode on a new Cheetah-Vel task rose from -187 to -59 (``docs/pointnav_investigation.md``, section 11)
     :param context_sampling: how training draws each task's context: ``"visit"`` (default) the first transitions
         of the task's visit, a whole number of episodes as the agent acts on them, drawn without replacement (the
         posteriors of training and acting then match); ``"uniform"``: ``context_batch_size`` transitions of the
@@ -158,7 +160,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         context_batch_size: int = 32,
         context_capacity: int | None = None,
         context_update: str = "episode",
-        test_context_update: str | None = None,
+        test_context_update: str | None = "step",
         context_sampling: str = "visit",
         inner_loop: str = "multitask",
         precision: str = "float32",

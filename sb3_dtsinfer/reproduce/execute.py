@@ -119,6 +119,8 @@ def train_and_evaluate(
     config = folder / "hyperparams.yml"
     config.write_text(yaml.safe_dump({spec.env: entry}))
     argv = ["--algo", spec.zoo_algo, "--env", spec.env, "-n", str(steps), "-f", str(folder / "logs")]
+    if spec.env_kwargs:
+        argv += ["--env-kwargs", *(f"{key}:{value!r}" for key, value in spec.env_kwargs.items())]
     with (folder / "train.log").open("w") as log, redirect_stdout(log):  # the Zoo's output, kept per run
         start = time.perf_counter()
         zoo_train([*argv, "--seed", str(spec.seed), "-conf", str(config)])
@@ -135,6 +137,7 @@ def train_and_evaluate(
         N_EPISODES,
         seed=spec.seed,
         n_tasks=n_tasks,
+        env_kwargs=spec.env_kwargs,
         env_wrapper=wrapper,
         exploration_episodes=EXPLORATION_EPISODES,
     )

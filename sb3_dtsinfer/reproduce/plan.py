@@ -29,12 +29,19 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "promp": ("promp", {}),
     "rl2": ("ppo_lstm", {}),
     "td3": ("td3", {}),
+    "oracle": ("td3", {}),
 }
+#: Variant -> ``gym.make`` keyword arguments of its training and evaluation envs. ``oracle``: TD3 that observes the
+#: task (``oracle=True``), the upper bound of every table where it applies.
+VARIANT_ENV_KWARGS: dict[str, dict[str, Any]] = {"oracle": {"oracle": True}}
 #: Experiment -> (algorithms, envs).
 EXPERIMENTS: dict[str, tuple[list[str], list[str]]] = {
-    "comparison": (["dtsinfer", "pearl", "maml", "promp", "rl2", "td3"], [CHEETAH_VEL, FWD_BACK, ANT]),
-    "ablation": (["dtsinfer", "dtsinfer_no_prior", "dtsinfer_no_zc", "dtsinfer_no_zs", "td3"], [CHEETAH_VEL]),
-    "navigation": (["dtsinfer", "pearl", "maml", "rl2", "td3"], [POINT]),
+    "comparison": (["dtsinfer", "pearl", "maml", "promp", "rl2", "td3", "oracle"], [CHEETAH_VEL, FWD_BACK, ANT]),
+    "ablation": (
+        ["dtsinfer", "dtsinfer_no_prior", "dtsinfer_no_zc", "dtsinfer_no_zs", "td3", "oracle"],
+        [CHEETAH_VEL],
+    ),
+    "navigation": (["dtsinfer", "pearl", "maml", "rl2", "td3", "oracle"], [POINT]),
     "noise": (["dtsinfer", "pearl", "td3"], [CHEETAH_VEL]),
 }
 #: Budget -> env -> training steps (``None``: the packaged entry's ``n_timesteps``).
@@ -108,6 +115,11 @@ class RunSpec:
         """The Zoo ``--algo`` that trains the run (see :data:`VARIANTS`)."""
         return VARIANTS[self.algo][0]
 
+    @property
+    def env_kwargs(self) -> dict[str, Any]:
+        """``gym.make`` keyword arguments of the run's envs (see :data:`VARIANT_ENV_KWARGS`)."""
+        return dict(VARIANT_ENV_KWARGS.get(self.algo, {}))
+
 
 def plan_runs(
     experiments: Sequence[str], budget: str, seeds: int, algos: Sequence[str] | None, envs: Sequence[str] | None
@@ -156,6 +168,8 @@ def run_hyperparameters(spec: RunSpec, work_dir: Path, steps: int | None = None)
         entry["policy_kwargs"] = SMOKE_POLICY[zoo_algo]
     (callback_name, callback_kwargs), *_ = entry["callback"][0].items()
     callback_kwargs = {**callback_kwargs, "log_path": str(work_dir), "verbose": 0}
+    if spec.env_kwargs:
+        callback_kwargs["env_kwargs"] = spec.env_kwargs
     if spec.budget != "paper":
         callback_kwargs["eval_freq"] = max(steps // N_EVALUATIONS // int(entry.get("n_envs", 1)), 1)
     if spec.budget == "smoke":

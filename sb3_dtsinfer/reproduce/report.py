@@ -263,7 +263,9 @@ def write_report(results: Sequence[RunResult], experiments: Sequence[str], out: 
         "`results.csv`; the paper's numbers are quoted from its Tables I and II (1M steps).",
         "",
         f"Evaluation protocol: {N_EPISODES} episodes on each held-out (meta-test) task, one after another from the "
-        f"prior, the posterior re-inferred after each episode; the first {EXPLORATION_EPISODES} only explore "
+        "prior, the posterior re-inferred after each episode (after every step where the entry sets "
+        "`test_context_update: step`, as DTSInfer's PointNav entry does); the first "
+        f"{EXPLORATION_EPISODES} only explore "
         "(`exploration_episodes`; PEARL's reference explores 2 and reports the next one). The paper's Table I "
         "reports training-task returns; every return here is a held-out task's. PEARL runs the reference's "
         "collection schedule; below the paper budget its initial data is "
@@ -272,7 +274,8 @@ def write_report(results: Sequence[RunResult], experiments: Sequence[str], out: 
         "trajectories after k - 1 steps; below the paper budget an iteration has "
         f"{GRADIENT_META_SHORT['meta_batch_size']} tasks x {GRADIENT_META_SHORT['rollouts_per_task']} trajectories "
         "instead of the references' 40 x 20. These methods need about 1e8 env steps in their papers (1.6e8 and "
-        "3.2e8 in the packaged entries), far beyond the budgets here.",
+        "3.2e8 in the packaged entries), far beyond the budgets here. `oracle` is TD3 trained and evaluated on envs "
+        "that show it the task (`oracle=True`): an upper bound, not a meta-RL method.",
         "",
     ]
     for experiment in experiments:

@@ -53,6 +53,12 @@ def test_test_context_update_sets_how_meta_test_reinfers(
     assert DTSInfer.load(tmp_path / "model.zip").adaptation_context_update == (test_context_update or "episode")
 
 
+def test_dtsinfer_reinfers_after_every_step_at_meta_test_by_default(tiny_kwargs) -> None:
+    model = DTSInfer(POINT, **tiny_kwargs())
+    assert (model.context_update, model.adaptation_context_update) == ("episode", "step")
+    assert DTSInfer(POINT, **tiny_kwargs(test_context_update=None)).adaptation_context_update == "episode"
+
+
 def test_context_capacity_is_one_visit_by_default(tiny_kwargs) -> None:
     assert DTSInfer(POINT, **tiny_kwargs(episodes_per_task=3)).context_capacity == 3 * 200
     assert DTSInfer(POINT, **tiny_kwargs(context_capacity=50)).context_capacity == 50

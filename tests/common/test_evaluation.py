@@ -107,6 +107,13 @@ def test_meta_eval_callback_logs_saves_best_and_writes_evaluations(tiny_kwargs, 
         MetaEvalCallback(POINT, n_episodes=0)
 
 
+def test_meta_eval_callback_makes_an_env_id_with_its_kwargs() -> None:
+    assert MetaEvalCallback(POINT, env_kwargs={"oracle": True}).eval_env.observation_space.shape == (4,)
+    assert MetaEvalCallback(POINT).eval_env.observation_space.shape == (2,)
+    with pytest.raises(ValueError, match="env id only"):
+        MetaEvalCallback(gym.make(POINT), env_kwargs={"oracle": True})
+
+
 def test_meta_eval_callback_from_a_zoo_yaml_entry() -> None:
     yaml_text = """
 callback:
