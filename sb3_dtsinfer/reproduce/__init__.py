@@ -8,11 +8,16 @@
 
 Experiments (each a set of algorithms on a set of envs):
 
-- ``comparison`` (Table I, Fig. 6): DTSInfer, PEARL, RL^2 and TD3 on Cheetah-Vel, Cheetah-Fwd-Back and Ant-Goal;
+- ``comparison`` (Table I, Fig. 6): DTSInfer, PEARL, MAML, ProMP, RL^2 and TD3 on Cheetah-Vel, Cheetah-Fwd-Back
+  and Ant-Goal;
 - ``ablation`` (Table II, Fig. 8): DTSInfer without the meta prior, without ``z_c``, without ``z_s``, and TD3, on
   Cheetah-Vel;
-- ``navigation`` (Fig. 7): DTSInfer, PEARL, RL^2 and TD3 on the 2-D point navigation;
+- ``navigation`` (Fig. 7): DTSInfer, PEARL, MAML, RL^2 and TD3 on the 2-D point navigation;
 - ``noise`` (Fig. 9): DTSInfer, PEARL and TD3 on Cheetah-Vel, measured under each sensor-noise model.
+
+The first three also run ``oracle``: TD3 trained and evaluated on envs that show it the task (``oracle=True``), the
+upper bound of their tables. Budgets: ``smoke`` (1200 steps, tiny nets), ``small`` (PointNav 50k, MuJoCo 100k),
+``medium`` (PointNav 100k, MuJoCo 300k) and ``paper`` (the packaged entries' budgets: 1M steps).
 
 Every (algorithm, env, seed) is one run, trained through the Zoo (``python -m sb3_dtsinfer.train``) on its packaged
 YAML entry with the budget's overrides, in its own process (``--workers K`` at a time), or as a task on a Ray cluster

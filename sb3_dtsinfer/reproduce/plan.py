@@ -48,6 +48,7 @@ EXPERIMENTS: dict[str, tuple[list[str], list[str]]] = {
 BUDGET_STEPS: dict[str, dict[str, int | None]] = {
     "smoke": dict.fromkeys(ENV_IDS, 1200),
     "small": {POINT: 50_000, CHEETAH_VEL: 100_000, FWD_BACK: 100_000, ANT: 100_000},
+    "medium": {POINT: 100_000, CHEETAH_VEL: 300_000, FWD_BACK: 300_000, ANT: 300_000},
     "paper": dict.fromkeys(ENV_IDS, None),
 }
 #: Smoke runs: tiny nets and warm-ups per Zoo algorithm, so that the whole pipeline runs in seconds.
