@@ -3,7 +3,7 @@
 :func:`run_posterior_episodes` is how DTSInfer and PEARL adapt (``model.adapt``, and every evaluation): start from
 the prior, run episodes one after another on a task, and update the posterior from every collected transition,
 between episodes (``"episode"``) or after every step (``"step"``), as the agent's ``adaptation_context_update``
-says (its ``test_context_update``, by default the ``context_update`` of training).
+says (its ``test_context_update``, or else the ``context_update`` of training).
 
 The baselines without task inference adapt through :class:`EpisodicAgent`: a plain SB3 model (the TD3 baseline) runs
 the episodes unchanged, a recurrent one on :class:`~sb3_dtsinfer.envs.RL2Wrapper` (RL^2) keeps its hidden state
@@ -39,12 +39,11 @@ def run_posterior_episodes(
     """Run ``n_episodes`` episodes on every sub-env from the prior, feeding every transition to its posterior.
 
     The posterior is updated after every step when ``agent.adaptation_context_update`` is ``"step"``, else between
-    episodes. Each episode
-    acts on ``mean + std * eps`` (``sample_latent``, one ``eps`` per episode, PEARL's posterior sampling) or on the
-    mean. With ``exploration_episodes=N`` (PEARL's evaluation: 2) the first ``N`` episodes act on prior samples (a
-    fresh one per episode, as the reference's sampler draws ``z`` after each trajectory) and only collect context;
-    the posterior over all of it is inferred after them. The posteriors are left in
-    the agent's ``task_posterior``.
+    episodes. Each episode acts on ``mean + std * eps`` (``sample_latent``, one ``eps`` per episode, PEARL's
+    posterior sampling) or on the mean. With ``exploration_episodes=N`` (PEARL's evaluation: 2) the first ``N``
+    episodes act on prior samples (a fresh one per episode, as the reference's sampler draws ``z`` after each
+    trajectory) and only collect context; the posterior over all of it is inferred after them. The posteriors are
+    left in the agent's ``task_posterior``.
 
     :param agent: a meta-RL algorithm with a task posterior
     :param env: the VecEnv to run

@@ -263,9 +263,8 @@ def write_report(results: Sequence[RunResult], experiments: Sequence[str], out: 
         "`results.csv`; the paper's numbers are quoted from its Tables I and II (1M steps).",
         "",
         f"Evaluation protocol: {N_EPISODES} episodes on each held-out (meta-test) task, one after another from the "
-        "prior, the posterior re-inferred after each episode (after every step where the entry sets "
-        "`test_context_update: step`, as DTSInfer's PointNav entry does); the first "
-        f"{EXPLORATION_EPISODES} only explore "
+        "prior; DTSInfer re-infers its posterior after every step (its default `test_context_update`), PEARL "
+        f"after each episode (the reference's); the first {EXPLORATION_EPISODES} only explore "
         "(`exploration_episodes`; PEARL's reference explores 2 and reports the next one). The paper's Table I "
         "reports training-task returns; every return here is a held-out task's. PEARL runs the reference's "
         "collection schedule; below the paper budget its initial data is "

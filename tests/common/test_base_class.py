@@ -23,7 +23,7 @@ def adapted_episode_latents(model: DTSInfer, n_episodes: int = 2) -> list[list[t
     latents: list[list[th.Tensor]] = [[] for _ in range(n_episodes)]
     original_predict = model.predict
 
-    def recording_predict(obs: np.ndarray, deterministic: bool = False):
+    def recording_predict(obs: np.ndarray, deterministic: bool = False) -> tuple[np.ndarray, object]:
         episode = int(model.task_posterior.n_transitions[0]) // 200
         latents[episode].append(model.policy.task_latent.clone())
         return original_predict(obs, deterministic=deterministic)
