@@ -19,14 +19,19 @@ from sb3_dtsinfer.zoo import recorded_training_steps, register_with_zoo, with_de
 INTERRUPTED_STATUS = 130
 
 
-def main(argv: Sequence[str] | None = None) -> None:
+def main(argv: Sequence[str] | None = None, continue_step_count: bool = False) -> None:
     """Run the Zoo's ``train`` on ``argv`` (default: the command line).
 
     A run interrupted before its budget (the Zoo catches Ctrl-C and saves the partial model) ends with
     ``SystemExit(130)`` and a message, so that scripts do not take it for a finished one.
+
+    :param argv: the Zoo's arguments
+    :param continue_step_count: with ``-i``, carry on the zip's step count (``-n`` more steps) instead of the
+        Zoo's restart from 0 (see :func:`~sb3_dtsinfer.zoo.recorded_training_steps`)
     """
     register_with_zoo()
-    with zoo_argv(with_default_config(sys.argv[1:] if argv is None else argv)), recorded_training_steps() as records:
+    arguments = with_default_config(sys.argv[1:] if argv is None else argv)
+    with zoo_argv(arguments), recorded_training_steps(continue_step_count) as records:
         zoo_train()
     for trained, planned in records:
         if trained < planned:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -114,11 +114,35 @@ def zoo_argv(arguments: Sequence[str]) -> Iterator[None]:
 
 
 @contextmanager
-def recorded_training_steps() -> Iterator[list[tuple[int, int]]]:
+def carried_on_step_count(algo_class: type) -> Iterator[None]:
+    """Inside, ``algo_class.learn`` carries on the step count (``reset_num_timesteps=False``). The class, not the
+    model, is patched: an attribute of the model would be saved with its checkpoints."""
+    original = algo_class.__dict__.get("learn")
+    inherited = algo_class.learn
+
+    def learn(self: Any, total_timesteps: int, **kwargs: Any) -> Any:
+        return inherited(self, total_timesteps, **{**kwargs, "reset_num_timesteps": False})
+
+    algo_class.learn = learn  # type: ignore[attr-defined]
+    try:
+        yield
+    finally:
+        if original is None:
+            del algo_class.learn
+        else:
+            algo_class.learn = original  # type: ignore[attr-defined]
+
+
+@contextmanager
+def recorded_training_steps(continue_step_count: bool = False) -> Iterator[list[tuple[int, int]]]:
     """Inside, each Zoo training appends ``(steps trained, steps planned)`` to the yielded list.
 
     The Zoo's ``ExperimentManager.learn`` swallows ``KeyboardInterrupt`` (and then saves the partial model under the
     final name); the record lets ``python -m sb3_dtsinfer.train`` tell an interrupted run from a finished one.
+
+    :param continue_step_count: a training continued from a zip (``-i``) carries on the loaded model's step count
+        (``learn(n, reset_num_timesteps=False)``: ``-n`` more steps) instead of the Zoo's restart from 0, so that
+        checkpoints, evaluations and warm-ups count from where the zip stopped
     """
     from rl_zoo3.exp_manager import ExperimentManager
 
@@ -126,8 +150,11 @@ def recorded_training_steps() -> Iterator[list[tuple[int, int]]]:
     original = ExperimentManager.learn
 
     def learn(manager: ExperimentManager, model: Any) -> None:
-        original(manager, model)  # model.learn(n_timesteps): the count starts at 0 (with -i too)
-        records.append((model.num_timesteps, int(manager.n_timesteps)))
+        carry_on = continue_step_count and manager.continue_training
+        start = model.num_timesteps if carry_on else 0
+        with carried_on_step_count(type(model)) if carry_on else nullcontext():
+            original(manager, model)  # model.learn(n_timesteps): the count starts at 0 (with -i too) unless carried on
+        records.append((model.num_timesteps - start, int(manager.n_timesteps)))
 
     ExperimentManager.learn = learn  # type: ignore[method-assign]
     try:

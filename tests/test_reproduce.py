@@ -14,6 +14,7 @@ from stable_baselines3 import TD3
 
 from sb3_dtsinfer.reproduce import (
     BUDGET_STEPS,
+    CHECKPOINT_STEPS,
     POINT,
     RunResult,
     RunSpec,
@@ -205,6 +206,40 @@ def test_an_interrupted_run_is_not_recorded(tmp_path, monkeypatch) -> None:
         execute_run(RunSpec("dtsinfer", POINT, 0, "smoke"), str(tmp_path / "run"))
     assert exit_info.value.code == 130
     assert not list(tmp_path.rglob("result.json"))
+
+
+def test_an_interrupted_run_resumes_from_its_latest_checkpoint(tmp_path, monkeypatch) -> None:
+    """Interrupted at 900 of 1200 steps with a checkpoint every 600: the rerun trains 600 more from the checkpoint
+    (model and replay buffer, the step count carried on) and keeps the evaluations up to it."""
+    from sb3_dtsinfer import DTSInfer
+    from sb3_dtsinfer.reproduce.execute import execute_run
+
+    monkeypatch.setitem(CHECKPOINT_STEPS, "smoke", 600)
+    spec, folder = RunSpec("dtsinfer", POINT, 0, "smoke"), tmp_path / "run"
+    learn = DTSInfer.learn
+
+    def interrupted_learn(self, total_timesteps, **kwargs):
+        learn(self, 900, **kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(DTSInfer, "learn", interrupted_learn)
+    with pytest.raises(SystemExit):
+        execute_run(spec, str(folder))
+    assert sorted(path.name for path in (folder / "checkpoints").iterdir()) == [
+        "checkpoint_600_steps.zip",
+        "checkpoint_replay_buffer_600_steps.pkl",
+    ]
+    monkeypatch.setattr(DTSInfer, "learn", learn)
+    result = execute_run(spec, str(folder))
+    assert result.steps == 1200 and result.curve.timesteps == [240, 480, 840, 1080], "evaluations after 600 redone"
+    log = (folder / "train.log").read_text()
+    assert "Loading pretrained agent" in log and "Loading replay buffer" in log
+    record = json.loads((folder / "resume.json").read_text())
+    assert record["resumed_from"] == [600] and 0 < record["carried_seconds"] < result.wall_seconds
+    assert sorted(path.name for path in (folder / "checkpoints").iterdir()) == [
+        "checkpoint_1200_steps.zip",
+        "checkpoint_replay_buffer_1200_steps.pkl",
+    ], "only the newest checkpoint is kept"
 
 
 def test_ctrl_c_cancels_queued_runs_and_stops_running_ones(tmp_path, request) -> None:

@@ -23,14 +23,17 @@ Every (algorithm, env, seed) is one run, trained through the Zoo (``python -m sb
 YAML entry with the budget's overrides, in its own process (``--workers K`` at a time), or as a task on a Ray cluster
 (``--ray ADDRESS``; ``--ray local`` starts a local instance of ``--workers`` CPUs). Each run is then measured with
 :func:`~sb3_dtsinfer.evaluate_adaptation` on held-out tasks (3 episodes from the prior), clean and under the three
-noise models. Finished runs (``DIR/runs/<algo>/<env>/seed<k>/result.json``) are not run again. The command writes
+noise models. Finished runs (``DIR/runs/<algo>/<env>/seed<k>/result.json``) are not run again. With the ``medium``
+and ``paper`` budgets a run saves a checkpoint (model and replay buffer, the newest only) every 50k / 100k steps
+(:data:`CHECKPOINT_STEPS`); an interrupted run then resumes from its latest checkpoint. The command writes
 ``DIR/results.csv`` (one row per run), ``DIR/report.md`` (tables with the paper's numbers beside ours, the budget in
 every heading, mean and a bootstrap 95% CI over seeds) and the plots ``DIR/*.png``.
 """
 
-# The modules, each importing only those before it: plan (experiments, variants, budgets, the paper's numbers, the
-# planned runs and their Zoo entries) <- execute (training and measuring the runs in processes or on Ray, resuming)
-# <- report (results.csv, report.md, the plots) <- cli (the command line; __main__ runs it).
+# The modules, each importing only those before it: checkpoints (resuming interrupted runs) <- plan (experiments,
+# variants, budgets, the paper's numbers, the planned runs and their Zoo entries) <- execute (training and measuring
+# the runs in processes or on Ray, resuming) <- report (results.csv, report.md, the plots) <- cli (the command line;
+# __main__ runs it).
 from sb3_dtsinfer.reproduce.cli import main
 from sb3_dtsinfer.reproduce.execute import (
     LearningCurve,
@@ -45,6 +48,7 @@ from sb3_dtsinfer.reproduce.execute import (
 from sb3_dtsinfer.reproduce.plan import (
     ANT,
     BUDGET_STEPS,
+    CHECKPOINT_STEPS,
     CHEETAH_VEL,
     EXPERIMENTS,
     FWD_BACK,
@@ -69,6 +73,7 @@ from sb3_dtsinfer.reproduce.report import (
 __all__ = [
     "ANT",
     "BUDGET_STEPS",
+    "CHECKPOINT_STEPS",
     "CHEETAH_VEL",
     "EXPERIMENTS",
     "FWD_BACK",

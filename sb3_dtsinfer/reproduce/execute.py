@@ -15,8 +15,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import yaml
 from rich.progress import Progress
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from sb3_dtsinfer.evaluate import NOISE_MODELS, evaluate_under_noise
+from sb3_dtsinfer.reproduce.checkpoints import (
+    RESUME_RECORD,
+    latest_checkpoint,
+    mark_attempt_start,
+    prepare_resume,
+    resume_record,
+)
 from sb3_dtsinfer.reproduce.plan import EXPLORATION_EPISODES, N_EPISODES, RunSpec, run_hyperparameters
 
 if TYPE_CHECKING:
@@ -45,6 +53,23 @@ class LearningCurve:
         """
         with np.load(path) as data:
             return cls(data["timesteps"].tolist(), data["results"].tolist())
+
+    @classmethod
+    def load_until(cls, path: Path, steps: int) -> LearningCurve:
+        """The evaluations of an ``evaluations.npz`` at or before ``steps`` (none if the file is missing).
+
+        :param path: the file
+        :param steps: the last step to keep
+        """
+        if not path.is_file():
+            return cls([], [])
+        curve = cls.load(path)
+        kept = [i for i, step in enumerate(curve.timesteps) if step <= steps]
+        return cls([curve.timesteps[i] for i in kept], [curve.results[i] for i in kept])
+
+    def followed_by(self, later: LearningCurve) -> LearningCurve:
+        """This curve, then ``later``'s evaluations (a run resumed from a checkpoint)."""
+        return LearningCurve(self.timesteps + later.timesteps, self.results + later.results)
 
     def save(self, path: Path) -> None:
         """Write the curve as an ``evaluations.npz``.
@@ -116,17 +141,28 @@ def train_and_evaluate(
 
     register_with_zoo()
     folder.mkdir(parents=True, exist_ok=True)
-    config = folder / "hyperparams.yml"
-    config.write_text(yaml.safe_dump({spec.env: entry}))
-    argv = ["--algo", spec.zoo_algo, "--env", spec.env, "-n", str(steps), "-f", str(folder / "logs")]
+    algo_class = rl_zoo3.utils.ALGOS[spec.zoo_algo]
+    checkpoint = latest_checkpoint(folder, issubclass(algo_class, OffPolicyAlgorithm))
+    resumed = checkpoint is not None and checkpoint.steps < steps
+    argv = ["--algo", spec.zoo_algo, "--env", spec.env, "-f", str(folder / "logs"), "--seed", str(spec.seed)]
+    if resumed:
+        earlier_curve = LearningCurve.load_until(folder / "evaluations.npz", checkpoint.steps)
+        argv += ["-i", str(prepare_resume(folder, checkpoint)), "-n", str(steps - checkpoint.steps)]
+    else:
+        (folder / RESUME_RECORD).unlink(missing_ok=True)
+        argv += ["-n", str(steps)]
     if spec.env_kwargs:
         argv += ["--env-kwargs", *(f"{key}:{value!r}" for key, value in spec.env_kwargs.items())]
-    with (folder / "train.log").open("w") as log, redirect_stdout(log):  # the Zoo's output, kept per run
+    config = folder / "hyperparams.yml"
+    config.write_text(yaml.safe_dump({spec.env: entry}))
+    mark_attempt_start(folder)
+    with (folder / "train.log").open("a" if resumed else "w") as log, redirect_stdout(log):  # the Zoo's output
         start = time.perf_counter()
-        zoo_train([*argv, "--seed", str(spec.seed), "-conf", str(config)])
-        wall_seconds = time.perf_counter() - start
-    model_path = latest_zoo_run(folder / "logs" / spec.zoo_algo, spec.env) / f"{spec.env}.zip"
-    model = rl_zoo3.utils.ALGOS[spec.zoo_algo].load(model_path, device="cpu")
+        zoo_train([*argv, "-conf", str(config)], continue_step_count=True)
+        wall_seconds = time.perf_counter() - start + float(resume_record(folder)["carried_seconds"])  # 0 unless resumed
+    if resumed:
+        earlier_curve.followed_by(LearningCurve.load(folder / "evaluations.npz")).save(folder / "evaluations.npz")
+    model = algo_class.load(latest_zoo_run(folder / "logs" / spec.zoo_algo, spec.env) / f"{spec.env}.zip", device="cpu")
     if model.num_timesteps < steps:  # the Zoo saves the model of an interrupted run too
         raise RuntimeError(f"{spec.algo} on {spec.env} seed {spec.seed} trained {model.num_timesteps} of {steps} steps")
     wrapper = class_by_name(entry["env_wrapper"]) if "env_wrapper" in entry else None

@@ -11,6 +11,7 @@ from typing import Any
 import yaml
 
 from sb3_dtsinfer.envs import ENV_IDS
+from sb3_dtsinfer.reproduce.checkpoints import CHECKPOINTS
 
 POINT, CHEETAH_VEL, FWD_BACK, ANT = (
     "MultiTaskPointNav-v0",
@@ -51,6 +52,10 @@ BUDGET_STEPS: dict[str, dict[str, int | None]] = {
     "medium": {POINT: 100_000, CHEETAH_VEL: 300_000, FWD_BACK: 300_000, ANT: 300_000},
     "paper": dict.fromkeys(ENV_IDS, None),
 }
+#: Budget -> env steps between a run's checkpoints (model and replay buffer; ``None``: none), from which an
+#: interrupted run resumes (:mod:`~sb3_dtsinfer.reproduce.checkpoints`).
+CHECKPOINT_STEPS: dict[str, int | None] = {"smoke": None, "small": None, "medium": 50_000, "paper": 100_000}
+CHECKPOINT_CALLBACK = "sb3_dtsinfer.reproduce.checkpoints.LatestCheckpointCallback"
 #: Smoke runs: tiny nets and warm-ups per Zoo algorithm, so that the whole pipeline runs in seconds.
 SMOKE_OVERRIDES: dict[str, dict[str, Any]] = {
     "dtsinfer": {"learning_starts": 200, "batch_size": 32, "context_batch_size": 8},
@@ -176,4 +181,10 @@ def run_hyperparameters(spec: RunSpec, work_dir: Path, steps: int | None = None)
     if spec.budget == "smoke":
         callback_kwargs["n_tasks"] = min(callback_kwargs.get("n_tasks", 3), 3)
     entry["callback"] = [{callback_name: callback_kwargs}]
+    checkpoint_steps = CHECKPOINT_STEPS[spec.budget]
+    if checkpoint_steps:
+        save_freq = max(checkpoint_steps // int(entry.get("n_envs", 1)), 1)
+        entry["callback"].append(
+            {CHECKPOINT_CALLBACK: {"save_freq": save_freq, "save_path": str(work_dir / CHECKPOINTS)}}
+        )
     return entry, steps

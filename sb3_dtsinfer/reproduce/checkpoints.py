@@ -1,0 +1,124 @@
+"""Checkpoints of long runs, from which an interrupted run resumes instead of starting over.
+
+During training :class:`LatestCheckpointCallback` (SB3's ``CheckpointCallback`` that keeps only the newest checkpoint)
+saves the model and, for off-policy algorithms, its replay buffer every ``save_freq`` calls into the run's
+``checkpoints/`` folder. When the run is started again, :func:`latest_checkpoint` finds the newest complete one and
+:func:`prepare_resume` lays it out as the Zoo's ``-i`` expects (``model.zip`` with ``replay_buffer.pkl`` beside it);
+the step count then carries on from the checkpoint (see :func:`sb3_dtsinfer.train.main`).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from stable_baselines3.common.callbacks import CheckpointCallback
+
+#: The run folder's sub-folders of the checkpoints and of the copy that the Zoo resumes from.
+CHECKPOINTS, RESUME = "checkpoints", "resume"
+#: ``name_prefix`` of the checkpoints (SB3 names them ``<prefix>_<steps>_steps.zip`` and
+#: ``<prefix>_replay_buffer_<steps>_steps.pkl``).
+PREFIX = "checkpoint"
+#: Per run: training seconds and checkpoint steps of the attempts before the current one.
+RESUME_RECORD = "resume.json"
+#: Written when an attempt starts training (its wall-clock start, to time the part a checkpoint kept).
+ATTEMPT_STARTED = "attempt_started"
+
+
+class LatestCheckpointCallback(CheckpointCallback):
+    """SB3's ``CheckpointCallback`` that deletes the older checkpoints once a newer one is written whole.
+
+    :param save_freq: save every this many calls (env steps per sub-env)
+    :param save_path: the folder of the checkpoints
+    :param name_prefix: the files' prefix
+    :param save_replay_buffer: save the replay buffer too (off-policy algorithms)
+    :param verbose: 2: print each save
+    """
+
+    def __init__(
+        self,
+        save_freq: int,
+        save_path: str,
+        name_prefix: str = PREFIX,
+        save_replay_buffer: bool = True,
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(save_freq, save_path, name_prefix, save_replay_buffer=save_replay_buffer, verbose=verbose)
+
+    def _on_step(self) -> bool:
+        keep_going = super()._on_step()
+        if self.n_calls % self.save_freq == 0:
+            for path in Path(self.save_path).glob(f"{self.name_prefix}_*"):
+                if checkpoint_steps(path) != self.num_timesteps:
+                    path.unlink()
+        return keep_going
+
+
+def checkpoint_steps(path: Path) -> int | None:
+    """The step count in a checkpoint file's name (``None``: not a checkpoint file)."""
+    match = re.fullmatch(rf"{PREFIX}_(?:replay_buffer_)?(\d+)_steps\.(?:zip|pkl)", path.name)
+    return int(match.group(1)) if match else None
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """A complete checkpoint: its step count, model zip and replay buffer (``None`` for on-policy algorithms)."""
+
+    steps: int
+    model: Path
+    replay_buffer: Path | None
+
+
+def latest_checkpoint(run_folder: Path, needs_replay_buffer: bool) -> Checkpoint | None:
+    """The newest complete checkpoint of a run (the model, and its replay buffer when the algorithm has one).
+
+    :param run_folder: the run's folder
+    :param needs_replay_buffer: whether a checkpoint is complete only with its replay buffer
+    :return: the checkpoint, or ``None``
+    """
+    folder = run_folder / CHECKPOINTS
+    for steps in sorted({checkpoint_steps(path) for path in folder.glob(f"{PREFIX}_*")} - {None}, reverse=True):
+        model = folder / f"{PREFIX}_{steps}_steps.zip"
+        buffer = folder / f"{PREFIX}_replay_buffer_{steps}_steps.pkl"
+        if model.is_file() and (buffer.is_file() or not needs_replay_buffer):
+            return Checkpoint(steps, model, buffer if needs_replay_buffer else None)
+    return None
+
+
+def prepare_resume(run_folder: Path, checkpoint: Checkpoint) -> Path:
+    """Copy ``checkpoint`` into the run's ``resume/`` folder as the Zoo's ``-i`` loads it, and record the training
+    time that the checkpoint kept (from the interrupted attempt's start to the checkpoint's save).
+
+    :param run_folder: the run's folder
+    :param checkpoint: the checkpoint to resume from
+    :return: the model zip to pass to ``-i``
+    """
+    resume = run_folder / RESUME
+    if resume.exists():
+        shutil.rmtree(resume)
+    resume.mkdir()
+    shutil.copy2(checkpoint.model, resume / "model.zip")
+    if checkpoint.replay_buffer is not None:
+        shutil.copy2(checkpoint.replay_buffer, resume / "replay_buffer.pkl")
+    record = resume_record(run_folder)
+    saved, started = checkpoint.model.stat().st_mtime, float((run_folder / ATTEMPT_STARTED).read_text())
+    if saved >= started:  # written by the interrupted attempt (else by an earlier one, whose time is counted)
+        record["carried_seconds"] += saved - started
+        record["resumed_from"].append(checkpoint.steps)
+        (run_folder / RESUME_RECORD).write_text(json.dumps(record))
+    return resume / "model.zip"
+
+
+def resume_record(run_folder: Path) -> dict[str, list[int] | float]:
+    """``{"carried_seconds": ..., "resumed_from": [...]}`` of the run's earlier attempts (zero and empty if none)."""
+    path = run_folder / RESUME_RECORD
+    return json.loads(path.read_text()) if path.is_file() else {"carried_seconds": 0.0, "resumed_from": []}
+
+
+def mark_attempt_start(run_folder: Path) -> None:
+    """Record that an attempt starts training now."""
+    (run_folder / ATTEMPT_STARTED).write_text(repr(time.time()))
