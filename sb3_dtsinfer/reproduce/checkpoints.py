@@ -105,7 +105,8 @@ def prepare_resume(run_folder: Path, checkpoint: Checkpoint) -> Path:
     if checkpoint.replay_buffer is not None:
         shutil.copy2(checkpoint.replay_buffer, resume / "replay_buffer.pkl")
     record = resume_record(run_folder)
-    saved, started = checkpoint.model.stat().st_mtime, float((run_folder / ATTEMPT_STARTED).read_text())
+    saved, mark = checkpoint.model.stat().st_mtime, run_folder / ATTEMPT_STARTED
+    started = float(mark.read_text()) if mark.is_file() else saved  # no mark: the attempt's time is unknown
     if saved >= started:  # written by the interrupted attempt (else by an earlier one, whose time is counted)
         record["carried_seconds"] += saved - started
         record["resumed_from"].append(checkpoint.steps)
