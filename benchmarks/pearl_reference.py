@@ -60,8 +60,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "context_batch_size": 100,
     },
 }
-#: Held-out tasks evaluated per env (PointNav: all 20).
-N_TASKS = {POINT: 20}
+#: Held-out tasks evaluated per env (``None``: all of them; Cheetah-Vel: its 30 velocities, as the DTSInfer runs).
+N_TASKS: dict[str, int | None] = {POINT: 20}
 
 
 def variant_kwargs(variant: str, env_id: str, initial_episodes: int | None) -> dict[str, Any]:
@@ -122,7 +122,7 @@ def main() -> None:
     model.learn(args.steps)
     seconds = time.perf_counter() - start
     eval_env = gym.make(args.env)
-    tasks = eval_env.unwrapped.test_tasks[: N_TASKS.get(args.env, 10)]
+    tasks = eval_env.unwrapped.test_tasks[: N_TASKS.get(args.env)]
     result = evaluate_adaptation(model, eval_env, n_episodes=5, tasks=tasks)
     protocol = evaluate_adaptation(model, eval_env, n_episodes=3, tasks=tasks, exploration_episodes=2)
     record: dict[str, Any] = {

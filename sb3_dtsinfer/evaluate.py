@@ -1,12 +1,13 @@
 """Meta-test evaluation of a saved model from the command line, clean or under the paper's sensor noise.
 
 ``python -m sb3_dtsinfer.evaluate --model PATH --env ID [--n-episodes 3] [--noise none|gaussian|stride|dropout|all]
-[--std 0.1] [--p 0.2] [--seed 0] [--out results.json]``
+[--tasks test|train] [--std 0.1] [--p 0.2] [--seed 0] [--out results.json]``
 
 For each noise setting it runs :func:`~sb3_dtsinfer.evaluate_adaptation` on the env's test tasks (each task from the
 prior, ``--n-episodes`` episodes with the posterior carried over) and prints the mean return (and its standard
-deviation over tasks) per adaptation episode in one table. ``--noise all`` runs clean, per-step Gaussian, random
-stride and dropout side by side (the paper's noise experiment). ``--out`` writes JSON and a CSV beside it.
+deviation over tasks) per adaptation episode in one table. ``--tasks train`` measures the training tasks instead (the
+paper's Table I reports those). ``--noise all`` runs clean, per-step Gaussian, random stride and dropout side by side
+(the paper's noise experiment). ``--out`` writes JSON and a CSV beside it.
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ from sb3_dtsinfer.registry import ALGORITHMS
 
 #: The noise settings of ``--noise`` (``all`` runs every one of them, as :mod:`sb3_dtsinfer.reproduce` does).
 NOISE_MODELS = ("none", "gaussian", "stride", "dropout")
+#: The task splits of ``--tasks``: the held-out (meta-test) tasks, or the training tasks.
+TASK_SPLITS = ("test", "train")
 
 
 def noise_wrapper(noise: str, std: float, p: float) -> Callable[[gym.Env], gym.Env]:
@@ -65,8 +68,9 @@ def evaluate_under_noise(
     env_kwargs: dict[str, Any] | None = None,
     env_wrapper: Callable[[gym.Env], gym.Env] | None = None,
     exploration_episodes: int = 0,
+    task_split: str = "test",
 ) -> dict[str, AdaptationResult]:
-    """:func:`evaluate_adaptation` of ``model`` on the test tasks of ``env_id`` under each noise setting.
+    """:func:`evaluate_adaptation` of ``model`` on the test (or training) tasks of ``env_id`` under each noise setting.
 
     :param model: a loaded meta-RL model (or a baseline, see :func:`~sb3_dtsinfer.evaluate_adaptation`)
     :param env_id: a registered multi-task env id
@@ -79,8 +83,12 @@ def evaluate_under_noise(
     :param env_kwargs: extra ``gym.make`` keyword arguments
     :param env_wrapper: a wrapper put around the noisy env (e.g. :class:`~sb3_dtsinfer.envs.RL2Wrapper` for RL^2)
     :param exploration_episodes: episodes that only explore before the posterior is inferred (PEARL's: 2)
+    :param task_split: ``"test"``: the held-out (meta-test) tasks; ``"train"``: the training tasks (the paper's Table I
+        reports training-task returns)
     :return: one :class:`AdaptationResult` per noise setting
     """
+    if task_split not in TASK_SPLITS:
+        raise ValueError(f"task_split must be one of {TASK_SPLITS}, got {task_split!r}")
     results = {}
     for noise in noises:
         env = noise_wrapper(noise, std, p)(gym.make(env_id, **(env_kwargs or {})))
@@ -88,7 +96,7 @@ def evaluate_under_noise(
             env = env_wrapper(env)
         check_model_fits_env(model, env)
         env.reset(seed=seed)
-        tasks = first_tasks(env.unwrapped.test_tasks, n_tasks)
+        tasks = first_tasks(getattr(env.unwrapped, f"{task_split}_tasks"), n_tasks)
         results[noise] = evaluate_adaptation(
             model, env, n_episodes=n_episodes, tasks=tasks, exploration_episodes=exploration_episodes
         )
@@ -142,7 +150,10 @@ def main(argv: list[str] | None = None) -> dict[str, AdaptationResult]:
     parser.add_argument("--env", required=True, help="a multi-task env id, e.g. MultiTaskPointNav-v0")
     parser.add_argument("--algo", default="dtsinfer", choices=sorted(ALGORITHMS))
     parser.add_argument("--n-episodes", type=positive_int, default=3, help="adaptation episodes per task")
-    parser.add_argument("--n-tasks", type=positive_int, default=None, help="the first N test tasks (default: all)")
+    parser.add_argument("--n-tasks", type=positive_int, default=None, help="the first N tasks (default: all)")
+    parser.add_argument(
+        "--tasks", default="test", choices=TASK_SPLITS, help="the held-out (test) or the training tasks"
+    )
     parser.add_argument(
         "--exploration-episodes", type=int, default=0, help="episodes that only explore (PEARL's protocol: 2)"
     )
@@ -166,8 +177,9 @@ def main(argv: list[str] | None = None) -> dict[str, AdaptationResult]:
         args.seed,
         args.n_tasks,
         exploration_episodes=args.exploration_episodes,
+        task_split=args.tasks,
     )
-    title = f"{args.model.name} on {args.env}: mean return by adaptation episode (std over tasks)"
+    title = f"{args.model.name} on {args.env} ({args.tasks} tasks): mean return by adaptation episode (std over tasks)"
     Console(width=140).print(results_table(results, title))
     if args.out is not None:
         metadata = {key: str(value) if isinstance(value, Path) else value for key, value in vars(args).items()}

@@ -5,11 +5,12 @@ from __future__ import annotations
 import csv
 import json
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
 from sb3_dtsinfer import DTSInfer
-from sb3_dtsinfer.evaluate import main, noise_wrapper
+from sb3_dtsinfer.evaluate import evaluate_under_noise, main, noise_wrapper
 
 POINT = "MultiTaskPointNav-v0"
 
@@ -33,8 +34,20 @@ def test_all_noise_settings_side_by_side(tiny_kwargs, tmp_path, capsys) -> None:
     np.testing.assert_array_equal(again["none"].returns, results["none"].returns, err_msg="seeded: reproducible")
 
 
+def test_training_tasks_instead_of_the_held_out_ones(tiny_kwargs, tmp_path, capsys) -> None:
+    DTSInfer(POINT, **tiny_kwargs()).learn(300).save(tmp_path / "model.zip")
+    argv = ["--model", str(tmp_path / "model.zip"), "--env", POINT, "--n-episodes", "1", "--n-tasks", "2"]
+    train, test = main([*argv, "--tasks", "train"])["none"], main(argv)["none"]
+    env = gym.make(POINT).unwrapped
+    assert train.tasks == env.train_tasks[:2] and test.tasks == env.test_tasks[:2]
+    assert train.tasks != test.tasks
+    assert "(train tasks)" in capsys.readouterr().out
+
+
 def test_errors(tmp_path) -> None:
     with pytest.raises(SystemExit):
         main(["--model", str(tmp_path / "missing.zip"), "--env", POINT])
     with pytest.raises(ValueError, match="noise must be one of"):
         noise_wrapper("salt", 0.1, 0.2)
+    with pytest.raises(ValueError, match="task_split must be one of"):
+        evaluate_under_noise(None, POINT, ["none"], task_split="validation")

@@ -60,11 +60,13 @@ def test_smoke_run_writes_results_report_and_plots(smoke) -> None:
         ("td3", POINT, "0", "1200"),
     ]
     for row in rows:
-        assert float(row["return_ep3"]) < 0 and float(row["wall_seconds"]) > 0
+        assert float(row["return_ep3"]) < 0 and float(row["train_return_ep3"]) < 0 and float(row["wall_seconds"]) > 0
         assert {"gaussian_ep3", "stride_ep3", "dropout_ep3"} <= set(row)
     report = (out / "report.md").read_text()
     assert "## navigation (budget smoke: PointNav 1,200 steps; 1 seed)" in report
-    assert "| dtsinfer |" in report and "| td3 |" in report
+    held_out, train = report.split("Held-out (meta-test) tasks:")[1].split("Training tasks (")
+    for table in (held_out, train):
+        assert "| dtsinfer |" in table and "| td3 |" in table and "not measured" not in table
     for name in ("learning", "adaptation", "noise"):
         assert (out / f"{name}_PointNav.png").read_bytes()[:4] == b"\x89PNG"
     run = out / "runs" / "dtsinfer" / POINT / "seed0"
@@ -75,9 +77,10 @@ def test_smoke_run_writes_results_report_and_plots(smoke) -> None:
 def test_result_json_keeps_its_format(smoke) -> None:
     out, results = smoke
     saved = json.loads((out / results[0].spec.folder / "result.json").read_text())
-    assert list(saved) == ["spec", "steps", "wall_seconds", "returns", "n_tasks", "curve"]
+    assert list(saved) == ["spec", "steps", "wall_seconds", "returns", "n_tasks", "curve", "train_returns"]
     assert saved["spec"] == {"algo": "dtsinfer", "env": POINT, "seed": 0, "budget": "smoke"}
     assert list(saved["returns"]) == ["none", "gaussian", "stride", "dropout"] and saved["n_tasks"] == 3
+    assert len(saved["train_returns"]) == 3 and saved["train_returns"] != saved["returns"]["none"]
     assert saved["steps"] == 1200 and list(saved["curve"]) == ["timesteps", "results"]
     assert load_result(out, results[0].spec) == RunResult.from_json(json.dumps(saved)) == results[0]
 
@@ -90,6 +93,27 @@ def test_a_finished_run_is_not_run_again(smoke, tmp_path, capsys) -> None:
     again = main([*SMOKE, "--out", str(out)])
     assert "2 of 2 runs already finished; running 0" in capsys.readouterr().out
     assert result_json.stat().st_mtime_ns == stamp and again == smoke[1]
+
+
+def test_results_saved_before_training_tasks_were_measured_get_them_from_their_model(smoke, tmp_path, capsys) -> None:
+    out = _copy(smoke, tmp_path)
+    for algo in ("dtsinfer", "td3"):
+        path = out / "runs" / algo / POINT / "seed0" / "result.json"
+        saved = json.loads(path.read_text())
+        del saved["train_returns"]  # as written before the field existed
+        path.write_text(json.dumps(saved))
+    shutil.rmtree(out / "runs" / "td3" / POINT / "seed0" / "logs")  # its model is gone
+    capsys.readouterr()
+    results = main([*SMOKE, "--out", str(out)])
+    output = capsys.readouterr().out
+    assert "dtsinfer on MultiTaskPointNav-v0 seed 0: training tasks measured from its saved model" in output
+    assert "2 of 2 runs already finished; running 0" in output and "td3 on" not in output
+    measured, unmeasured = results
+    assert len(measured.train_returns) == 3 and unmeasured.train_returns is None
+    assert load_result(out, measured.spec) == measured, "saved"
+    train_table = (out / "report.md").read_text().split("Training tasks (")[1].split("##")[0]
+    assert "| td3 | not measured | not measured | not measured |" in train_table
+    assert "| dtsinfer | -" in train_table
 
 
 def test_a_truncated_result_is_reported_and_run_again(smoke, tmp_path, capsys) -> None:

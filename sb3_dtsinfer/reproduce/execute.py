@@ -7,7 +7,7 @@ import json
 import time
 from collections.abc import Iterable, Sequence
 from contextlib import redirect_stdout
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from multiprocessing import get_context
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import yaml
 from rich.progress import Progress
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from sb3_dtsinfer.evaluate import NOISE_MODELS, evaluate_under_noise
@@ -88,8 +89,11 @@ class RunResult:
     :param wall_seconds: training wall time
     :param returns: noise model (:data:`~sb3_dtsinfer.evaluate.NOISE_MODELS`) -> mean return over the held-out tasks
         by adaptation episode
-    :param n_tasks: the number of held-out tasks measured
+    :param n_tasks: the number of held-out tasks measured (and of training tasks)
     :param curve: the learning curve
+    :param train_returns: the clean mean return over the first ``n_tasks`` training tasks by adaptation episode, with
+        the held-out tasks' protocol (the paper's Table I reports training-task returns); ``None`` in results written
+        before it was measured, until :func:`add_train_returns` measures their saved model
     """
 
     spec: RunSpec
@@ -98,6 +102,7 @@ class RunResult:
     returns: dict[str, list[float]]
     n_tasks: int
     curve: LearningCurve
+    train_returns: list[float] | None = None
 
     def to_json(self) -> str:
         """The ``result.json`` text (the spec and the curve as JSON objects)."""
@@ -121,8 +126,8 @@ def train_and_evaluate(
     steps: int,
     noises: Sequence[str],
     n_tasks: int | None,
-) -> tuple[float, dict[str, AdaptationResult]]:
-    """Train ``spec`` through the Zoo on ``entry``, load the saved zip and measure it on held-out tasks.
+) -> tuple[float, dict[str, AdaptationResult], AdaptationResult]:
+    """Train ``spec`` through the Zoo on ``entry``, load the saved zip and measure it on held-out and training tasks.
 
     :param spec: the run (its Zoo algorithm, env and seed)
     :param folder: the run's folder: ``hyperparams.yml``, ``train.log`` (the Zoo's output) and the Zoo logs go there
@@ -130,18 +135,13 @@ def train_and_evaluate(
     :param steps: training steps
     :param noises: the noise models to measure under (names of :data:`~sb3_dtsinfer.evaluate.NOISE_MODELS`)
     :param n_tasks: measure on the first ``n_tasks`` held-out tasks (``None``: all)
-    :return: the training wall time and, per noise model, :data:`~sb3_dtsinfer.reproduce.plan.N_EPISODES`
-        adaptation episodes per task
+    :return: the training wall time; per noise model, :data:`~sb3_dtsinfer.reproduce.plan.N_EPISODES` adaptation
+        episodes per held-out task; the same clean on the training tasks
     """
-    import rl_zoo3.utils
-
-    from sb3_dtsinfer.common.evaluation import class_by_name
     from sb3_dtsinfer.train import main as zoo_train
-    from sb3_dtsinfer.zoo import register_with_zoo
 
-    register_with_zoo()
     folder.mkdir(parents=True, exist_ok=True)
-    algo_class = rl_zoo3.utils.ALGOS[spec.zoo_algo]
+    algo_class = zoo_algo_class(spec)
     checkpoint = latest_checkpoint(folder, issubclass(algo_class, OffPolicyAlgorithm))
     resumed = checkpoint is not None and checkpoint.steps < steps
     argv = ["--algo", spec.zoo_algo, "--env", spec.env, "-f", str(folder / "logs"), "--seed", str(spec.seed)]
@@ -162,11 +162,51 @@ def train_and_evaluate(
         wall_seconds = time.perf_counter() - start + float(resume_record(folder)["carried_seconds"])  # 0 unless resumed
     if resumed:
         earlier_curve.followed_by(LearningCurve.load(folder / "evaluations.npz")).save(folder / "evaluations.npz")
-    model = algo_class.load(latest_zoo_run(folder / "logs" / spec.zoo_algo, spec.env) / f"{spec.env}.zip", device="cpu")
+    model = algo_class.load(saved_model(folder, spec), device="cpu")
     if model.num_timesteps < steps:  # the Zoo saves the model of an interrupted run too
         raise RuntimeError(f"{spec.algo} on {spec.env} seed {spec.seed} trained {model.num_timesteps} of {steps} steps")
+    held_out = measure(model, spec, entry, noises, n_tasks, "test")
+    return wall_seconds, held_out, measure(model, spec, entry, ["none"], len(held_out["none"].tasks), "train")["none"]
+
+
+def zoo_algo_class(spec: RunSpec) -> type[BaseAlgorithm]:
+    """The class that the Zoo trains ``spec`` with (this package's algorithms registered with the Zoo first).
+
+    :param spec: the run
+    """
+    import rl_zoo3.utils
+
+    from sb3_dtsinfer.zoo import register_with_zoo
+
+    register_with_zoo()
+    return rl_zoo3.utils.ALGOS[spec.zoo_algo]
+
+
+def saved_model(folder: Path, spec: RunSpec) -> Path:
+    """The zip that the Zoo saved at the end of ``spec``'s training in its run folder ``folder``.
+
+    :param folder: the run's folder
+    :param spec: the run
+    """
+    return latest_zoo_run(folder / "logs" / spec.zoo_algo, spec.env) / f"{spec.env}.zip"
+
+
+def measure(
+    model: Any, spec: RunSpec, entry: dict[str, Any], noises: Sequence[str], n_tasks: int | None, task_split: str
+) -> dict[str, AdaptationResult]:
+    """:data:`~sb3_dtsinfer.reproduce.plan.N_EPISODES` adaptation episodes per task of ``model`` under each noise model.
+
+    :param model: the run's trained model
+    :param spec: the run (its env, seed and env keyword arguments)
+    :param entry: its Zoo entry (its env wrapper, if any)
+    :param noises: names of :data:`~sb3_dtsinfer.evaluate.NOISE_MODELS`
+    :param n_tasks: the first ``n_tasks`` tasks (``None``: all)
+    :param task_split: ``"test"`` (held-out) or ``"train"`` tasks
+    """
+    from sb3_dtsinfer.common.evaluation import class_by_name
+
     wrapper = class_by_name(entry["env_wrapper"]) if "env_wrapper" in entry else None
-    results = evaluate_under_noise(
+    return evaluate_under_noise(
         model,
         spec.env,
         list(noises),
@@ -176,8 +216,8 @@ def train_and_evaluate(
         env_kwargs=spec.env_kwargs,
         env_wrapper=wrapper,
         exploration_episodes=EXPLORATION_EPISODES,
+        task_split=task_split,
     )
-    return wall_seconds, results
 
 
 def execute_run(spec: RunSpec, work_dir: str) -> RunResult:
@@ -194,7 +234,7 @@ def execute_run(spec: RunSpec, work_dir: str) -> RunResult:
     folder = Path(work_dir)
     entry, steps = run_hyperparameters(spec, folder)
     n_tasks = next(iter(entry["callback"][0].values())).get("n_tasks")
-    wall_seconds, results = train_and_evaluate(spec, folder, entry, steps, NOISE_MODELS, n_tasks)
+    wall_seconds, results, train = train_and_evaluate(spec, folder, entry, steps, NOISE_MODELS, n_tasks)
     return RunResult(
         spec=spec,
         steps=steps,
@@ -202,6 +242,7 @@ def execute_run(spec: RunSpec, work_dir: str) -> RunResult:
         returns={noise: result.mean.tolist() for noise, result in results.items()},
         n_tasks=len(results["none"].tasks),
         curve=LearningCurve.load(folder / "evaluations.npz"),
+        train_returns=train.mean.tolist(),
     )
 
 
@@ -233,6 +274,31 @@ def save_result(out: Path, result: RunResult) -> None:
     partial.replace(folder / "result.json")  # atomic: a result is there whole or not at all
 
 
+def add_train_returns(out: Path, result: RunResult) -> RunResult:
+    """``result`` with its training-task returns (see :attr:`RunResult.train_returns`) measured from the run's saved
+    model and saved, when it lacks them and the model is still in the run's folder; else ``result`` unchanged.
+
+    :param out: the output folder
+    :param result: a finished run's result (written before training-task returns were measured, perhaps)
+    """
+    if result.train_returns is not None:
+        return result
+    spec, folder = result.spec, out / result.spec.folder
+    try:
+        path = saved_model(folder, spec)
+    except FileNotFoundError:  # the Zoo's logs are gone (a copied or committed run folder)
+        return result
+    if not path.is_file():
+        return result
+    model = zoo_algo_class(spec).load(path, device="cpu")
+    entry, _ = run_hyperparameters(spec, folder)
+    train = measure(model, spec, entry, ["none"], result.n_tasks, "train")["none"]
+    measured = replace(result, train_returns=train.mean.tolist())
+    save_result(out, measured)
+    print(f"{spec.algo} on {spec.env} seed {spec.seed}: training tasks measured from its saved model")
+    return measured
+
+
 def load_result(out: Path, spec: RunSpec) -> RunResult | None:
     """The saved result of ``spec`` (``None``: not run yet, or its ``result.json`` is unreadable).
 
@@ -254,6 +320,9 @@ def run_all(
 ) -> list[RunResult]:
     """Run the specs not finished yet (skipping the others), with a progress bar; return the finished results.
 
+    A finished run saved before training-task returns were measured gets them from its saved model
+    (:func:`add_train_returns`).
+
     :param specs: the planned runs
     :param out: the output folder (each run's result below it in :attr:`~sb3_dtsinfer.reproduce.plan.RunSpec.folder`)
     :param workers: runs at a time (processes, or the CPUs of a local Ray instance)
@@ -266,6 +335,8 @@ def run_all(
     finished = len(specs) - len(pending)
     if report_only:
         pending = []
+    else:
+        results = {spec: None if r is None else add_train_returns(out, r) for spec, r in results.items()}
     print(f"{finished} of {len(specs)} runs already finished; running {len(pending)}")
     with Progress() as progress:
         bar = progress.add_task("runs", total=len(pending))

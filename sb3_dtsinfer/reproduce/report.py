@@ -23,23 +23,27 @@ from sb3_dtsinfer.reproduce.plan import (
 
 
 def write_results_csv(results: Sequence[RunResult], path: Path) -> Path:
-    """One row per run: algo, env, seed, budget, steps, the clean return by adaptation episode, the last episode's
-    return under each noise model, the number of tasks and the training wall time.
+    """One row per run: algo, env, seed, budget, steps, the clean return by adaptation episode on the held-out tasks
+    and on the training tasks (empty where not measured), the last held-out episode's return under each noise model,
+    the number of tasks and the training wall time.
 
     :param results: the runs' results
     :param path: the CSV file to write
     :return: ``path``
     """
     episodes = [f"return_ep{episode}" for episode in range(1, N_EPISODES + 1)]
+    train_episodes = [f"train_return_ep{episode}" for episode in range(1, N_EPISODES + 1)]
     noisy = [f"{noise}_ep{N_EPISODES}" for noise in NOISE_MODELS[1:]]
+    header = ["algo", "env", "seed", "budget", "steps", *episodes, *train_episodes, *noisy, "n_tasks", "wall_seconds"]
     with path.open("w", newline="") as file:
         writer = csv.writer(file)
-        writer.writerow(["algo", "env", "seed", "budget", "steps", *episodes, *noisy, "n_tasks", "wall_seconds"])
+        writer.writerow(header)
         for result in results:
             spec = result.spec
             clean = [f"{value:.6g}" for value in result.returns["none"]]
+            train = [f"{value:.6g}" for value in result.train_returns] if result.train_returns else [""] * N_EPISODES
             last = [f"{result.returns[noise][-1]:.6g}" for noise in NOISE_MODELS[1:]]
-            row = [spec.algo, spec.env, spec.seed, spec.budget, result.steps, *clean, *last]
+            row = [spec.algo, spec.env, spec.seed, spec.budget, result.steps, *clean, *train, *last]
             writer.writerow([*row, result.n_tasks, f"{result.wall_seconds:.1f}"])
     return path
 
@@ -62,18 +66,48 @@ def mean_and_ci(values: Sequence[float]) -> str:
 
 
 def returns_of(
-    results: Sequence[RunResult], algo: str, env: str, noise: str = "none", episode: int = -1
+    results: Sequence[RunResult],
+    algo: str,
+    env: str,
+    noise: str = "none",
+    episode: int = -1,
+    task_split: str = "test",
 ) -> list[float]:
     """One value per seed: the return of adaptation episode ``episode`` of ``algo`` on ``env`` under ``noise``.
 
     :param results: the runs' results
     :param algo: the algorithm
     :param env: the env
-    :param noise: a name of :data:`~sb3_dtsinfer.evaluate.NOISE_MODELS`
+    :param noise: a name of :data:`~sb3_dtsinfer.evaluate.NOISE_MODELS` (held-out tasks only)
     :param episode: the adaptation episode's index (``-1``: the last)
+    :param task_split: ``"test"``: the held-out tasks; ``"train"``: the training tasks (clean; runs that did not
+        measure them are left out)
     :return: the returns, one per seed
     """
-    return [r.returns[noise][episode] for r in results if r.spec.algo == algo and r.spec.env == env]
+    runs = [r for r in results if r.spec.algo == algo and r.spec.env == env]
+    if task_split == "train":
+        return [r.train_returns[episode] for r in runs if r.train_returns is not None]
+    return [r.returns[noise][episode] for r in runs]
+
+
+def cell(
+    results: Sequence[RunResult], algo: str, env: str, noise: str = "none", episode: int = -1, task_split: str = "test"
+) -> str:
+    """A table cell: :func:`mean_and_ci` of :func:`returns_of`; ``not measured`` where the runs of ``algo`` on ``env``
+    have no training-task returns.
+
+    :param results: the runs' results
+    :param algo: the algorithm
+    :param env: the env
+    :param noise: a name of :data:`~sb3_dtsinfer.evaluate.NOISE_MODELS` (held-out tasks only)
+    :param episode: the adaptation episode's index (``-1``: the last)
+    :param task_split: ``"test"`` (held-out) or ``"train"`` tasks
+    :return: the cell's text
+    """
+    runs = [r for r in results if r.spec.algo == algo and r.spec.env == env]
+    if task_split == "train" and runs and all(r.train_returns is None for r in runs):
+        return "not measured"
+    return mean_and_ci(returns_of(runs, algo, env, noise, episode, task_split))
 
 
 def short_name(env: str) -> str:
@@ -107,88 +141,109 @@ def markdown_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list
     return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *("| " + " | ".join(r) + " |" for r in rows)]
 
 
-def comparison_table(results: Sequence[RunResult], algos: list[str], envs: list[str]) -> list[str]:
+def comparison_table(results: Sequence[RunResult], algos: list[str], envs: list[str], task_split: str) -> list[str]:
     """The comparison (Table I): per env, the last episode's return of each algorithm and the paper's.
 
     :param results: the experiment's results (see :func:`experiment_results`)
     :param algos: its algorithms that have results
     :param envs: its envs that have results
+    :param task_split: ``"test"`` (held-out) or ``"train"`` tasks
     :return: the table's markdown lines
     """
     header = ["env", *(f"{algo} (ours)" for algo in algos), "DTS-Infer (paper, 1M)", "PEARL (paper, 1M)"]
     rows = [
-        [short_name(env), *(mean_and_ci(returns_of(results, algo, env)) for algo in algos)]
+        [short_name(env), *(cell(results, algo, env, task_split=task_split) for algo in algos)]
         + [str(value) for value in PAPER_COMPARISON[env]]
         for env in envs
     ]
     return markdown_table(header, rows)
 
 
-def ablation_table(results: Sequence[RunResult], algos: list[str], envs: list[str]) -> list[str]:
+def ablation_table(results: Sequence[RunResult], algos: list[str], envs: list[str], task_split: str) -> list[str]:
     """The ablation (Table II): per variant, the last episode's return on each env and the paper's.
 
     :param results: the experiment's results (see :func:`experiment_results`)
     :param algos: its algorithms that have results
     :param envs: its envs that have results
+    :param task_split: ``"test"`` (held-out) or ``"train"`` tasks
     :return: the table's markdown lines
     """
     header = ["variant", *(f"{short_name(env)} (ours)" for env in envs), "CheetahVel (paper, 1M)"]
     rows = [
-        [algo, *(mean_and_ci(returns_of(results, algo, env)) for env in envs), str(PAPER_ABLATION.get(algo, "-"))]
+        [
+            algo,
+            *(cell(results, algo, env, task_split=task_split) for env in envs),
+            str(PAPER_ABLATION.get(algo, "-")),
+        ]
         for algo in algos
     ]
     return markdown_table(header, rows)
 
 
-def navigation_table(results: Sequence[RunResult], algos: list[str], envs: list[str]) -> list[str]:
+def navigation_table(results: Sequence[RunResult], algos: list[str], envs: list[str], task_split: str) -> list[str]:
     """The navigation: per algorithm, the return of each adaptation episode on the first env.
 
     :param results: the experiment's results (see :func:`experiment_results`)
     :param algos: its algorithms that have results
     :param envs: its envs that have results
+    :param task_split: ``"test"`` (held-out) or ``"train"`` tasks
     :return: the table's markdown lines
     """
     header = ["algo", *(f"episode {episode}" for episode in range(1, N_EPISODES + 1))]
     rows = [
-        [algo, *(mean_and_ci(returns_of(results, algo, envs[0], episode=e)) for e in range(N_EPISODES))]
+        [
+            algo,
+            *(cell(results, algo, envs[0], episode=e, task_split=task_split) for e in range(N_EPISODES)),
+        ]
         for algo in algos
     ]
     return markdown_table(header, rows)
 
 
-def noise_table(results: Sequence[RunResult], algos: list[str], envs: list[str]) -> list[str]:
+def noise_table(results: Sequence[RunResult], algos: list[str], envs: list[str], task_split: str) -> list[str]:
     """The noise: per algorithm, the last episode's return on the first env under each noise model.
 
     :param results: the experiment's results (see :func:`experiment_results`)
     :param algos: its algorithms that have results
     :param envs: its envs that have results
+    :param task_split: ``"test"`` only: noise is measured on the held-out tasks
     :return: the table's markdown lines
     """
     header = ["algo", *NOISE_MODELS]
-    rows = [
-        [algo, *(mean_and_ci(returns_of(results, algo, envs[0], noise)) for noise in NOISE_MODELS)] for algo in algos
-    ]
+    rows = [[algo, *(cell(results, algo, envs[0], noise) for noise in NOISE_MODELS)] for algo in algos]
     return markdown_table(header, rows)
 
 
-#: Experiment -> (table builder, the sentence above the table).
-TABLES: dict[str, tuple[Callable[[Sequence[RunResult], list[str], list[str]], list[str]], str]] = {
+#: Experiment -> (table builder, the sentence above the table). Every table is on the held-out tasks; those of
+#: :data:`TRAIN_TASK_TABLES` are given on the training tasks too.
+TABLES: dict[str, tuple[Callable[[Sequence[RunResult], list[str], list[str], str], list[str]], str]] = {
     "comparison": (
         comparison_table,
-        "Return of the last of 3 adaptation episodes on held-out tasks (mean [bootstrap 95% CI] over seeds). The "
-        "paper's columns are its Table I, after 1M steps.",
+        "Return of the last of 3 adaptation episodes (mean [bootstrap 95% CI] over seeds). The paper's columns are "
+        "its Table I, after 1M steps, on training tasks.",
     ),
-    "ablation": (ablation_table, "Last of 3 adaptation episodes; the paper's Table II (1M steps) beside it."),
+    "ablation": (
+        ablation_table,
+        "Last of 3 adaptation episodes; the paper's Table II (1M steps, training tasks) beside it.",
+    ),
     "navigation": (
         navigation_table,
-        "Return by adaptation episode on held-out goals. The paper gives no number here, only that adaptation "
-        "begins within 10 collected trajectories (Fig. 7).",
+        "Return by adaptation episode. The paper gives no number here, only that adaptation begins within 10 "
+        "collected trajectories (Fig. 7).",
     ),
     "noise": (
         noise_table,
         "Last of 3 adaptation episodes clean and under each sensor-noise model (Gaussian std 0.1 at every step, "
-        "the same on random strides, dropout p 0.2). The paper shows this as a figure (Fig. 9), without numbers.",
+        "the same on random strides, dropout p 0.2), on held-out tasks. The paper shows this as a figure (Fig. 9), "
+        "without numbers.",
     ),
+}
+#: Experiments whose table is given on the training tasks as well as on the held-out ones.
+TRAIN_TASK_TABLES = ("comparison", "ablation", "navigation")
+#: Task split -> the heading of its table.
+SPLIT_HEADINGS = {
+    "test": "Held-out (meta-test) tasks",
+    "train": "Training tasks (the tasks of the paper's tables; the same protocol and number of tasks)",
 }
 
 
@@ -265,9 +320,10 @@ def write_report(results: Sequence[RunResult], experiments: Sequence[str], out: 
         f"Evaluation protocol: {N_EPISODES} episodes on each held-out (meta-test) task, one after another from the "
         "prior; DTSInfer re-infers its posterior after every step (its default `test_context_update`), PEARL "
         f"after each episode (the reference's); the first {EXPLORATION_EPISODES} only explore "
-        "(`exploration_episodes`; PEARL's reference explores 2 and reports the next one). The paper's Table I "
-        "reports training-task returns; every return here is a held-out task's. PEARL runs the reference's "
-        "collection schedule; below the paper budget its initial data is "
+        "(`exploration_episodes`; PEARL's reference explores 2 and reports the next one). The paper's Tables I "
+        "and II report training-task returns; each table here is given on held-out tasks and, where it has a "
+        "paper counterpart or a navigation curve, on as many training tasks with the same protocol. PEARL runs "
+        "the reference's collection schedule; below the paper budget its initial data is "
         f"{PEARL_SHORT_INITIAL_EPISODES} episode per training task instead of the reference's 2000 steps. "
         "MAML and ProMP adapt by inner gradient steps: their episode k is the mean return of a batch of "
         "trajectories after k - 1 steps; below the paper budget an iteration has "
@@ -282,7 +338,9 @@ def write_report(results: Sequence[RunResult], experiments: Sequence[str], out: 
         if not subset:
             continue
         table, sentence = TABLES[experiment]
-        lines += [f"## {experiment} ({budget_heading(subset)})", "", sentence, "", *table(subset, algos, envs), ""]
+        lines += [f"## {experiment} ({budget_heading(subset)})", "", sentence, ""]
+        for task_split in ("test", "train") if experiment in TRAIN_TASK_TABLES else ("test",):
+            lines += [f"{SPLIT_HEADINGS[task_split]}:", "", *table(subset, algos, envs, task_split), ""]
     lines += ["## Plots", ""]
     for env in sorted({r.spec.env for r in results}):
         name = short_name(env)
