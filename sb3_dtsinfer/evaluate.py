@@ -69,6 +69,7 @@ def evaluate_under_noise(
     env_wrapper: Callable[[gym.Env], gym.Env] | None = None,
     exploration_episodes: int = 0,
     task_split: str = "test",
+    n_repeats: int = 1,
 ) -> dict[str, AdaptationResult]:
     """:func:`evaluate_adaptation` of ``model`` on the test (or training) tasks of ``env_id`` under each noise setting.
 
@@ -85,6 +86,7 @@ def evaluate_under_noise(
     :param exploration_episodes: episodes that only explore before the posterior is inferred (PEARL's: 2)
     :param task_split: ``"test"``: the held-out (meta-test) tasks; ``"train"``: the training tasks (the paper's Table I
         reports training-task returns)
+    :param n_repeats: evaluations of each setting, one after another (see :func:`evaluate_adaptation`)
     :return: one :class:`AdaptationResult` per noise setting
     """
     if task_split not in TASK_SPLITS:
@@ -98,7 +100,12 @@ def evaluate_under_noise(
         env.reset(seed=seed)
         tasks = first_tasks(getattr(env.unwrapped, f"{task_split}_tasks"), n_tasks)
         results[noise] = evaluate_adaptation(
-            model, env, n_episodes=n_episodes, tasks=tasks, exploration_episodes=exploration_episodes
+            model,
+            env,
+            n_episodes=n_episodes,
+            tasks=tasks,
+            exploration_episodes=exploration_episodes,
+            n_repeats=n_repeats,
         )
     return results
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -12,9 +13,12 @@ import pytest
 import yaml
 from stable_baselines3 import TD3
 
+from sb3_dtsinfer.evaluate import NOISE_MODELS
 from sb3_dtsinfer.reproduce import (
     BUDGET_STEPS,
     CHECKPOINT_STEPS,
+    CHEETAH_VEL,
+    N_REPEATS,
     POINT,
     RunResult,
     RunSpec,
@@ -25,6 +29,7 @@ from sb3_dtsinfer.reproduce import (
     outlier_linthresh,
     plan_runs,
     run_hyperparameters,
+    write_report,
 )
 
 SMOKE = ["--experiment", "navigation", "--budget", "smoke", "--seeds", "1", "--algos", "dtsinfer", "td3"]
@@ -77,10 +82,23 @@ def test_smoke_run_writes_results_report_and_plots(smoke) -> None:
 def test_result_json_keeps_its_format(smoke) -> None:
     out, results = smoke
     saved = json.loads((out / results[0].spec.folder / "result.json").read_text())
-    assert list(saved) == ["spec", "steps", "wall_seconds", "returns", "n_tasks", "curve", "train_returns"]
+    assert list(saved) == [
+        "spec",
+        "steps",
+        "wall_seconds",
+        "returns",
+        "n_tasks",
+        "curve",
+        "train_returns",
+        "repeat_returns",
+    ]
     assert saved["spec"] == {"algo": "dtsinfer", "env": POINT, "seed": 0, "budget": "smoke"}
     assert list(saved["returns"]) == ["none", "gaussian", "stride", "dropout"] and saved["n_tasks"] == 3
     assert len(saved["train_returns"]) == 3 and saved["train_returns"] != saved["returns"]["none"]
+    assert list(saved["repeat_returns"]) == list(saved["returns"])
+    for noise, repeats in saved["repeat_returns"].items():
+        assert len(repeats) == N_REPEATS and len(set(repeats)) > 1, "separate evaluations"
+        assert np.mean(repeats) == pytest.approx(saved["returns"][noise][-1]), "the returns are their mean"
     assert saved["steps"] == 1200 and list(saved["curve"]) == ["timesteps", "results"]
     assert load_result(out, results[0].spec) == RunResult.from_json(json.dumps(saved)) == results[0]
 
@@ -100,20 +118,27 @@ def test_results_saved_before_training_tasks_were_measured_get_them_from_their_m
     for algo in ("dtsinfer", "td3"):
         path = out / "runs" / algo / POINT / "seed0" / "result.json"
         saved = json.loads(path.read_text())
-        del saved["train_returns"]  # as written before the field existed
+        del saved["train_returns"], saved["repeat_returns"]  # as written before they were measured
         path.write_text(json.dumps(saved))
     shutil.rmtree(out / "runs" / "td3" / POINT / "seed0" / "logs")  # its model is gone
     capsys.readouterr()
     results = main([*SMOKE, "--out", str(out)])
     output = capsys.readouterr().out
-    assert "dtsinfer on MultiTaskPointNav-v0 seed 0: training tasks measured from its saved model" in output
+    assert (
+        f"dtsinfer on {POINT} seed 0: {N_REPEATS} evaluations on the held-out tasks and the training tasks measured "
+        "from its saved model" in output
+    )
     assert "2 of 2 runs already finished; running 0" in output and "td3 on" not in output
     measured, unmeasured = results
     assert len(measured.train_returns) == 3 and unmeasured.train_returns is None
+    assert all(len(repeats) == N_REPEATS for repeats in measured.repeat_returns.values())
+    assert unmeasured.repeat_returns is None and unmeasured.returns == smoke[1][1].returns
     assert load_result(out, measured.spec) == measured, "saved"
     train_table = (out / "report.md").read_text().split("Training tasks (")[1].split("##")[0]
     assert "| td3 | not measured | not measured | not measured |" in train_table
     assert "| dtsinfer | -" in train_table
+    again = main([*SMOKE, "--out", str(out)])
+    assert again[0] == measured, "seeded by the run's seed: the same model measures the same"
 
 
 def test_a_truncated_result_is_reported_and_run_again(smoke, tmp_path, capsys) -> None:
@@ -183,10 +208,22 @@ def test_oracle_smoke_run_trains_and_is_measured_on_envs_that_show_the_task(tmp_
 
 def test_mean_and_bootstrap_interval() -> None:
     assert mean_and_ci([-3.0]) == "-3.00 (1 seed)" and mean_and_ci([]) == "not run"
+    assert mean_and_ci([-3.0, -3.0]) == "-3.00 [-3.00, -3.00]"
     text = mean_and_ci([1.0, 2.0, 3.0, 4.0])
     mean, interval = text.split(" [")
     low, high = (float(v) for v in interval.rstrip("]").split(", "))
     assert float(mean) == 2.5 and 1.0 <= low < 2.5 < high <= 4.0
+
+
+def test_the_noise_table_shows_the_spread_over_repeated_evaluations(smoke, tmp_path) -> None:
+    seeds = [
+        replace(smoke[1][0], spec=RunSpec("dtsinfer", CHEETAH_VEL, seed, "smoke"), repeat_returns=repeats)
+        for seed, repeats in enumerate([{noise: [-10.0, -12.0, -14.0] for noise in NOISE_MODELS}, None])
+    ]
+    report = write_report(seeds, ["noise"], tmp_path).read_text()
+    row = next(line for line in report.splitlines() if line.startswith("| dtsinfer |"))
+    assert row.count("; eval sd 2.00") == len(NOISE_MODELS), "the sd of the one seed with repeats"
+    assert f"mean over {N_REPEATS} evaluations" in report
 
 
 def test_report_only_reports_the_finished_runs(smoke, tmp_path, capsys) -> None:

@@ -17,6 +17,7 @@ import yaml
 from rich.progress import Progress
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.utils import set_random_seed
 
 from sb3_dtsinfer.evaluate import NOISE_MODELS, evaluate_under_noise
 from sb3_dtsinfer.reproduce.checkpoints import (
@@ -26,7 +27,7 @@ from sb3_dtsinfer.reproduce.checkpoints import (
     prepare_resume,
     resume_record,
 )
-from sb3_dtsinfer.reproduce.plan import EXPLORATION_EPISODES, N_EPISODES, RunSpec, run_hyperparameters
+from sb3_dtsinfer.reproduce.plan import EXPLORATION_EPISODES, N_EPISODES, N_REPEATS, RunSpec, run_hyperparameters
 
 if TYPE_CHECKING:
     from sb3_dtsinfer.common.evaluation import AdaptationResult
@@ -92,8 +93,12 @@ class RunResult:
     :param n_tasks: the number of held-out tasks measured (and of training tasks)
     :param curve: the learning curve
     :param train_returns: the clean mean return over the first ``n_tasks`` training tasks by adaptation episode, with
-        the held-out tasks' protocol (the paper's Table I reports training-task returns); ``None`` in results written
-        before it was measured, until :func:`add_train_returns` measures their saved model
+        the held-out tasks' protocol (the paper's Table I reports training-task returns)
+    :param repeat_returns: noise model -> the last episode's mean return over the held-out tasks in each of the
+        :data:`~sb3_dtsinfer.reproduce.plan.N_REPEATS` evaluations (``returns`` is their mean)
+
+    ``train_returns`` and ``repeat_returns`` are ``None`` in results written before they were measured, until
+    :func:`add_missing_measurements` measures the run's saved model.
     """
 
     spec: RunSpec
@@ -103,6 +108,7 @@ class RunResult:
     n_tasks: int
     curve: LearningCurve
     train_returns: list[float] | None = None
+    repeat_returns: dict[str, list[float]] | None = None
 
     def to_json(self) -> str:
         """The ``result.json`` text (the spec and the curve as JSON objects)."""
@@ -165,7 +171,7 @@ def train_and_evaluate(
     model = algo_class.load(saved_model(folder, spec), device="cpu")
     if model.num_timesteps < steps:  # the Zoo saves the model of an interrupted run too
         raise RuntimeError(f"{spec.algo} on {spec.env} seed {spec.seed} trained {model.num_timesteps} of {steps} steps")
-    held_out = measure(model, spec, entry, noises, n_tasks, "test")
+    held_out = measure(model, spec, entry, noises, n_tasks, "test", N_REPEATS)
     return wall_seconds, held_out, measure(model, spec, entry, ["none"], len(held_out["none"].tasks), "train")["none"]
 
 
@@ -192,9 +198,16 @@ def saved_model(folder: Path, spec: RunSpec) -> Path:
 
 
 def measure(
-    model: Any, spec: RunSpec, entry: dict[str, Any], noises: Sequence[str], n_tasks: int | None, task_split: str
+    model: Any,
+    spec: RunSpec,
+    entry: dict[str, Any],
+    noises: Sequence[str],
+    n_tasks: int | None,
+    task_split: str,
+    n_repeats: int = 1,
 ) -> dict[str, AdaptationResult]:
-    """:data:`~sb3_dtsinfer.reproduce.plan.N_EPISODES` adaptation episodes per task of ``model`` under each noise model.
+    """:data:`~sb3_dtsinfer.reproduce.plan.N_EPISODES` adaptation episodes per task of ``model`` under each noise
+    model, seeded with the run's seed (the same model measures the same).
 
     :param model: the run's trained model
     :param spec: the run (its env, seed and env keyword arguments)
@@ -202,9 +215,11 @@ def measure(
     :param noises: names of :data:`~sb3_dtsinfer.evaluate.NOISE_MODELS`
     :param n_tasks: the first ``n_tasks`` tasks (``None``: all)
     :param task_split: ``"test"`` (held-out) or ``"train"`` tasks
+    :param n_repeats: evaluations of each noise model
     """
     from sb3_dtsinfer.common.evaluation import class_by_name
 
+    set_random_seed(spec.seed)  # posterior samples and observation noise
     wrapper = class_by_name(entry["env_wrapper"]) if "env_wrapper" in entry else None
     return evaluate_under_noise(
         model,
@@ -217,7 +232,22 @@ def measure(
         env_wrapper=wrapper,
         exploration_episodes=EXPLORATION_EPISODES,
         task_split=task_split,
+        n_repeats=n_repeats,
     )
+
+
+def held_out_fields(results: dict[str, AdaptationResult]) -> dict[str, Any]:
+    """The :class:`RunResult` fields of the held-out measurement ``results`` (noise model -> result).
+
+    :param results: the measurement, with :data:`~sb3_dtsinfer.reproduce.plan.N_REPEATS` evaluations per noise model
+    :return: ``returns`` and ``repeat_returns``
+    """
+    return {
+        "returns": {noise: result.mean.tolist() for noise, result in results.items()},
+        "repeat_returns": {
+            noise: result.all_returns[:, :, -1].mean(axis=1).tolist() for noise, result in results.items()
+        },
+    }
 
 
 def execute_run(spec: RunSpec, work_dir: str) -> RunResult:
@@ -239,10 +269,10 @@ def execute_run(spec: RunSpec, work_dir: str) -> RunResult:
         spec=spec,
         steps=steps,
         wall_seconds=wall_seconds,
-        returns={noise: result.mean.tolist() for noise, result in results.items()},
         n_tasks=len(results["none"].tasks),
         curve=LearningCurve.load(folder / "evaluations.npz"),
         train_returns=train.mean.tolist(),
+        **held_out_fields(results),
     )
 
 
@@ -274,14 +304,14 @@ def save_result(out: Path, result: RunResult) -> None:
     partial.replace(folder / "result.json")  # atomic: a result is there whole or not at all
 
 
-def add_train_returns(out: Path, result: RunResult) -> RunResult:
-    """``result`` with its training-task returns (see :attr:`RunResult.train_returns`) measured from the run's saved
-    model and saved, when it lacks them and the model is still in the run's folder; else ``result`` unchanged.
+def add_missing_measurements(out: Path, result: RunResult) -> RunResult:
+    """``result`` with what it lacks (training-task returns, repeated held-out evaluations: see :class:`RunResult`)
+    measured from the run's saved model and saved; ``result`` unchanged when it lacks nothing or the model is gone.
 
     :param out: the output folder
-    :param result: a finished run's result (written before training-task returns were measured, perhaps)
+    :param result: a finished run's result (perhaps written before some measurement existed)
     """
-    if result.train_returns is not None:
+    if result.train_returns is not None and result.repeat_returns is not None:
         return result
     spec, folder = result.spec, out / result.spec.folder
     try:
@@ -292,10 +322,19 @@ def add_train_returns(out: Path, result: RunResult) -> RunResult:
         return result
     model = zoo_algo_class(spec).load(path, device="cpu")
     entry, _ = run_hyperparameters(spec, folder)
-    train = measure(model, spec, entry, ["none"], result.n_tasks, "train")["none"]
-    measured = replace(result, train_returns=train.mean.tolist())
+    changes: dict[str, Any] = {}
+    if result.repeat_returns is None:
+        changes.update(held_out_fields(measure(model, spec, entry, NOISE_MODELS, result.n_tasks, "test", N_REPEATS)))
+    if result.train_returns is None:
+        train = measure(model, spec, entry, ["none"], result.n_tasks, "train")["none"]
+        changes["train_returns"] = train.mean.tolist()
+    measured = replace(result, **changes)
     save_result(out, measured)
-    print(f"{spec.algo} on {spec.env} seed {spec.seed}: training tasks measured from its saved model")
+    what = {"repeat_returns": f"{N_REPEATS} evaluations on the held-out tasks", "train_returns": "the training tasks"}
+    print(
+        f"{spec.algo} on {spec.env} seed {spec.seed}: {' and '.join(what[key] for key in what if key in changes)} "
+        "measured from its saved model"
+    )
     return measured
 
 
@@ -320,8 +359,8 @@ def run_all(
 ) -> list[RunResult]:
     """Run the specs not finished yet (skipping the others), with a progress bar; return the finished results.
 
-    A finished run saved before training-task returns were measured gets them from its saved model
-    (:func:`add_train_returns`).
+    A finished run saved before some measurement existed gets it from its saved model
+    (:func:`add_missing_measurements`).
 
     :param specs: the planned runs
     :param out: the output folder (each run's result below it in :attr:`~sb3_dtsinfer.reproduce.plan.RunSpec.folder`)
@@ -336,7 +375,7 @@ def run_all(
     if report_only:
         pending = []
     else:
-        results = {spec: None if r is None else add_train_returns(out, r) for spec, r in results.items()}
+        results = {spec: None if r is None else add_missing_measurements(out, r) for spec, r in results.items()}
     print(f"{finished} of {len(specs)} runs already finished; running {len(pending)}")
     with Progress() as progress:
         bar = progress.add_task("runs", total=len(pending))

@@ -89,6 +89,9 @@ PEARL_SHORT_INITIAL_EPISODES = 1
 N_EPISODES = 3
 #: Of them, how many only explore before the posterior is first inferred (see ``evaluate_adaptation``).
 EXPLORATION_EPISODES = 0
+#: Evaluations of each run on the held-out tasks, clean and under each noise model (the noise experiment's spread
+#: over evaluations; the returns are their mean).
+N_REPEATS = 3
 #: Evaluations of the learning curve per run (small and smoke budgets).
 N_EVALUATIONS = 5
 #: The paper's numbers (average return of a 200-step episode after 1M steps, Tables I and II).

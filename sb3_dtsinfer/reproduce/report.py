@@ -16,6 +16,7 @@ from sb3_dtsinfer.reproduce.plan import (
     EXPLORATION_EPISODES,
     GRADIENT_META_SHORT,
     N_EPISODES,
+    N_REPEATS,
     PAPER_ABLATION,
     PAPER_COMPARISON,
     PEARL_SHORT_INITIAL_EPISODES,
@@ -25,7 +26,8 @@ from sb3_dtsinfer.reproduce.plan import (
 def write_results_csv(results: Sequence[RunResult], path: Path) -> Path:
     """One row per run: algo, env, seed, budget, steps, the clean return by adaptation episode on the held-out tasks
     and on the training tasks (empty where not measured), the last held-out episode's return under each noise model,
-    the number of tasks and the training wall time.
+    the standard deviation of the last episode's return over the repeated evaluations clean and under each noise model
+    (empty where not measured), the number of tasks and the training wall time.
 
     :param results: the runs' results
     :param path: the CSV file to write
@@ -34,7 +36,9 @@ def write_results_csv(results: Sequence[RunResult], path: Path) -> Path:
     episodes = [f"return_ep{episode}" for episode in range(1, N_EPISODES + 1)]
     train_episodes = [f"train_return_ep{episode}" for episode in range(1, N_EPISODES + 1)]
     noisy = [f"{noise}_ep{N_EPISODES}" for noise in NOISE_MODELS[1:]]
-    header = ["algo", "env", "seed", "budget", "steps", *episodes, *train_episodes, *noisy, "n_tasks", "wall_seconds"]
+    spreads = [f"{noise}_ep{N_EPISODES}_eval_sd" for noise in NOISE_MODELS]
+    header = ["algo", "env", "seed", "budget", "steps", *episodes, *train_episodes, *noisy, *spreads]
+    header += ["n_tasks", "wall_seconds"]
     with path.open("w", newline="") as file:
         writer = csv.writer(file)
         writer.writerow(header)
@@ -43,9 +47,21 @@ def write_results_csv(results: Sequence[RunResult], path: Path) -> Path:
             clean = [f"{value:.6g}" for value in result.returns["none"]]
             train = [f"{value:.6g}" for value in result.train_returns] if result.train_returns else [""] * N_EPISODES
             last = [f"{result.returns[noise][-1]:.6g}" for noise in NOISE_MODELS[1:]]
-            row = [spec.algo, spec.env, spec.seed, spec.budget, result.steps, *clean, *train, *last]
+            sds = ["" if (sd := eval_sd(result, noise)) is None else f"{sd:.6g}" for noise in NOISE_MODELS]
+            row = [spec.algo, spec.env, spec.seed, spec.budget, result.steps, *clean, *train, *last, *sds]
             writer.writerow([*row, result.n_tasks, f"{result.wall_seconds:.1f}"])
     return path
+
+
+def eval_sd(result: RunResult, noise: str) -> float | None:
+    """The standard deviation of the run's last-episode return over its repeated evaluations under ``noise``
+    (``None``: not measured).
+
+    :param result: a run's result
+    :param noise: a name of :data:`~sb3_dtsinfer.evaluate.NOISE_MODELS`
+    """
+    repeats = (result.repeat_returns or {}).get(noise, [])
+    return float(np.std(repeats, ddof=1)) if len(repeats) > 1 else None
 
 
 def mean_and_ci(values: Sequence[float]) -> str:
@@ -59,6 +75,8 @@ def mean_and_ci(values: Sequence[float]) -> str:
         return "not run"
     if len(values) == 1:
         return f"{values[0]:.2f} (1 seed)"
+    if np.ptp(values) == 0:  # every seed the same: the bootstrap is degenerate
+        return f"{values[0]:.2f} [{values[0]:.2f}, {values[0]:.2f}]"
     from scipy.stats import bootstrap
 
     ci = bootstrap((values,), np.mean, confidence_level=0.95, n_resamples=2000, random_state=0).confidence_interval
@@ -108,6 +126,32 @@ def cell(
     if task_split == "train" and runs and all(r.train_returns is None for r in runs):
         return "not measured"
     return mean_and_ci(returns_of(runs, algo, env, noise, episode, task_split))
+
+
+def repeat_spread(results: Sequence[RunResult], algo: str, env: str, noise: str) -> float | None:
+    """How much one run's measurement varies: the standard deviation of the last episode's return over its repeated
+    evaluations under ``noise``, averaged over the seeds of ``algo`` on ``env`` (``None``: no run has repeats).
+
+    :param results: the runs' results
+    :param algo: the algorithm
+    :param env: the env
+    :param noise: a name of :data:`~sb3_dtsinfer.evaluate.NOISE_MODELS`
+    """
+    runs = [r for r in results if r.spec.algo == algo and r.spec.env == env]
+    spreads = [sd for r in runs if (sd := eval_sd(r, noise)) is not None]
+    return float(np.mean(spreads)) if spreads else None
+
+
+def noise_cell(results: Sequence[RunResult], algo: str, env: str, noise: str) -> str:
+    """A cell of the noise table: :func:`cell` and, where measured, ``; eval sd`` :func:`repeat_spread`.
+
+    :param results: the runs' results
+    :param algo: the algorithm
+    :param env: the env
+    :param noise: a name of :data:`~sb3_dtsinfer.evaluate.NOISE_MODELS`
+    """
+    spread = repeat_spread(results, algo, env, noise)
+    return cell(results, algo, env, noise) + ("" if spread is None else f"; eval sd {spread:.2f}")
 
 
 def short_name(env: str) -> str:
@@ -210,7 +254,7 @@ def noise_table(results: Sequence[RunResult], algos: list[str], envs: list[str],
     :return: the table's markdown lines
     """
     header = ["algo", *NOISE_MODELS]
-    rows = [[algo, *(cell(results, algo, envs[0], noise) for noise in NOISE_MODELS)] for algo in algos]
+    rows = [[algo, *(noise_cell(results, algo, envs[0], noise) for noise in NOISE_MODELS)] for algo in algos]
     return markdown_table(header, rows)
 
 
@@ -234,8 +278,10 @@ TABLES: dict[str, tuple[Callable[[Sequence[RunResult], list[str], list[str], str
     "noise": (
         noise_table,
         "Last of 3 adaptation episodes clean and under each sensor-noise model (Gaussian std 0.1 at every step, "
-        "the same on random strides, dropout p 0.2), on held-out tasks. The paper shows this as a figure (Fig. 9), "
-        "without numbers.",
+        "the same on random strides, dropout p 0.2), on held-out tasks: mean [bootstrap 95% CI] over seeds of each "
+        f"run's mean over {N_REPEATS} evaluations, and `eval sd`, the standard deviation over those evaluations "
+        "(mean over seeds): how much one measurement of one trained model varies. The paper shows this as a figure "
+        "(Fig. 9), without numbers.",
     ),
 }
 #: Experiments whose table is given on the training tasks as well as on the held-out ones.
