@@ -216,6 +216,7 @@ def measure(
     :param n_tasks: the first ``n_tasks`` tasks (``None``: all)
     :param task_split: ``"test"`` (held-out) or ``"train"`` tasks
     :param n_repeats: evaluations of each noise model
+    :return: noise model -> its :class:`~sb3_dtsinfer.common.evaluation.AdaptationResult`
     """
     from sb3_dtsinfer.common.evaluation import class_by_name
 
