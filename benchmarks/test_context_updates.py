@@ -1,7 +1,7 @@
-"""Saved DTSInfer models evaluated with the posterior re-inferred between episodes and after every step.
+"""Saved DTSInfer (or PEARL) models evaluated with the posterior re-inferred between episodes and after every step.
 
 Usage: ``python benchmarks/test_context_updates.py NAME=MODEL.zip [NAME=MODEL.zip ...] --env ENV_ID
-[--n-episodes 5] [--out benchmarks/results/fidelity/test_updates.json]``
+[--algo dtsinfer|pearl] [--n-episodes 5] [--out benchmarks/results/fidelity/test_updates.json]``
 
 For each model, on all held-out tasks of ``--env`` (``--n-episodes`` episodes from the prior, posterior sampling,
 deterministic actions, torch seed 0): the returns by episode and the task read-out R^2 of the final posterior means,
@@ -19,11 +19,13 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
-from sb3_dtsinfer import DTSInfer, evaluate_adaptation
+from sb3_dtsinfer import evaluate_adaptation
+from sb3_dtsinfer.common.base_class import MetaRLAlgorithm
 from sb3_dtsinfer.common.evaluation import task_readout_r2
+from sb3_dtsinfer.registry import ALGORITHMS
 
 
-def evaluate_both_updates(model: DTSInfer, env_id: str, n_episodes: int) -> dict[str, dict[str, object]]:
+def evaluate_both_updates(model: MetaRLAlgorithm, env_id: str, n_episodes: int) -> dict[str, dict[str, object]]:
     """Returns by episode and read-out R^2 of ``model`` with each meta-test update mode."""
     env = gym.make(env_id)
     tasks = env.unwrapped.test_tasks
@@ -42,8 +44,9 @@ def evaluate_both_updates(model: DTSInfer, env_id: str, n_episodes: int) -> dict
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("models", nargs="+", help="NAME=PATH of a saved DTSInfer zip")
+    parser.add_argument("models", nargs="+", help="NAME=PATH of a saved model zip")
     parser.add_argument("--env", required=True)
+    parser.add_argument("--algo", default="dtsinfer", choices=["dtsinfer", "pearl"])
     parser.add_argument("--n-episodes", type=int, default=5)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/fidelity/test_updates.json"))
     args = parser.parse_args()
@@ -53,7 +56,7 @@ def main() -> None:
         name, _, path = item.partition("=")
         if not path:
             parser.error(f"expected NAME=PATH, got {item!r}")
-        model = DTSInfer.load(path, device="cpu")
+        model = ALGORITHMS[args.algo].load(path, device="cpu")
         measured = evaluate_both_updates(model, args.env, args.n_episodes)
         record = {"env": args.env, "steps": model.num_timesteps, **measured}
         results[name] = record
