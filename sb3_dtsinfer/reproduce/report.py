@@ -59,6 +59,7 @@ def eval_sd(result: RunResult, noise: str) -> float | None:
 
     :param result: a run's result
     :param noise: a name of :data:`~sb3_dtsinfer.evaluate.NOISE_MODELS`
+    :return: the standard deviation
     """
     repeats = (result.repeat_returns or {}).get(noise, [])
     return float(np.std(repeats, ddof=1)) if len(repeats) > 1 else None
@@ -136,6 +137,7 @@ def repeat_spread(results: Sequence[RunResult], algo: str, env: str, noise: str)
     :param algo: the algorithm
     :param env: the env
     :param noise: a name of :data:`~sb3_dtsinfer.evaluate.NOISE_MODELS`
+    :return: the mean standard deviation
     """
     runs = [r for r in results if r.spec.algo == algo and r.spec.env == env]
     spreads = [sd for r in runs if (sd := eval_sd(r, noise)) is not None]
@@ -149,6 +151,7 @@ def noise_cell(results: Sequence[RunResult], algo: str, env: str, noise: str) ->
     :param algo: the algorithm
     :param env: the env
     :param noise: a name of :data:`~sb3_dtsinfer.evaluate.NOISE_MODELS`
+    :return: the cell's text
     """
     spread = repeat_spread(results, algo, env, noise)
     return cell(results, algo, env, noise) + ("" if spread is None else f"; eval sd {spread:.2f}")
