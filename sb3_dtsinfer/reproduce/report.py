@@ -84,6 +84,17 @@ def mean_and_ci(values: Sequence[float]) -> str:
     return f"{values.mean():.2f} [{ci.low:.2f}, {ci.high:.2f}]"
 
 
+def runs_of(results: Sequence[RunResult], algo: str, env: str) -> list[RunResult]:
+    """The results of ``algo`` on ``env`` (one per seed).
+
+    :param results: the runs' results
+    :param algo: the algorithm
+    :param env: the env
+    :return: those of its runs
+    """
+    return [r for r in results if r.spec.algo == algo and r.spec.env == env]
+
+
 def returns_of(
     results: Sequence[RunResult],
     algo: str,
@@ -103,7 +114,7 @@ def returns_of(
         measure them are left out)
     :return: the returns, one per seed
     """
-    runs = [r for r in results if r.spec.algo == algo and r.spec.env == env]
+    runs = runs_of(results, algo, env)
     if task_split == "train":
         return [r.train_returns[episode] for r in runs if r.train_returns is not None]
     return [r.returns[noise][episode] for r in runs]
@@ -123,10 +134,10 @@ def cell(
     :param task_split: ``"test"`` (held-out) or ``"train"`` tasks
     :return: the cell's text
     """
-    runs = [r for r in results if r.spec.algo == algo and r.spec.env == env]
+    runs = runs_of(results, algo, env)
     if task_split == "train" and runs and all(r.train_returns is None for r in runs):
         return "not measured"
-    return mean_and_ci(returns_of(runs, algo, env, noise, episode, task_split))
+    return mean_and_ci(returns_of(results, algo, env, noise, episode, task_split))
 
 
 def repeat_spread(results: Sequence[RunResult], algo: str, env: str, noise: str) -> float | None:
@@ -139,7 +150,7 @@ def repeat_spread(results: Sequence[RunResult], algo: str, env: str, noise: str)
     :param noise: a name of :data:`~sb3_dtsinfer.evaluate.NOISE_MODELS`
     :return: the mean standard deviation
     """
-    runs = [r for r in results if r.spec.algo == algo and r.spec.env == env]
+    runs = runs_of(results, algo, env)
     spreads = [sd for r in runs if (sd := eval_sd(r, noise)) is not None]
     return float(np.mean(spreads)) if spreads else None
 
