@@ -1,6 +1,7 @@
 """PEARL with the reference's defaults against the settings before the PEARL-reference issue, on held-out tasks.
 
-Usage: ``python benchmarks/pearl_reference.py VARIANT SEED [--env ENV] [--steps 100000] [--initial-episodes N]``;
+Usage: ``python benchmarks/pearl_reference.py VARIANT SEED [--env ENV] [--steps 100000] [--initial-episodes N]
+[--checkpoint-every N]``;
 ``python benchmarks/pearl_reference.py --table [--out DIR]`` prints the markdown table of every result in ``DIR``.
 
 Variants (``sb3_dtsinfer.PEARL``, one torch thread; on PointNav the nets of the Zoo entry, 128-128 and an encoder of
@@ -24,7 +25,8 @@ Variants (``sb3_dtsinfer.PEARL``, one torch thread; on PointNav the nets of the 
   mean_KL`` is half of ``critic + 0.0125 * sum_KL`` over 16 tasks, and Adam does not see a constant factor.
 
 Each run trains ``--steps`` steps and writes ``<out>/<env>_<variant>_seed<k>[_<steps>k].json`` and the model zip
-(not committed): training time and gradient steps, the adaptation curve on the held-out tasks (5 episodes from the
+(not committed): training time (of every attempt, when a run resumed from its checkpoint in ``<out>/runs/``) and
+gradient steps, the adaptation curve on the held-out tasks (5 episodes from the
 prior, posterior sampling, deterministic actions; PointNav: the 20 goals of the DTSInfer fidelity runs) and the
 reference's protocol (2 exploration trajectories on prior samples, the 3rd reported).
 """
@@ -43,6 +45,14 @@ import torch as th
 
 from sb3_dtsinfer import PEARL
 from sb3_dtsinfer.common.evaluation import evaluate_adaptation
+from sb3_dtsinfer.reproduce.checkpoints import (
+    CHECKPOINTS,
+    LatestCheckpointCallback,
+    latest_checkpoint,
+    mark_attempt_start,
+    prepare_resume,
+    resume_record,
+)
 
 POINT = "MultiTaskPointNav-v0"
 VARIANTS: dict[str, dict[str, Any]] = {
@@ -99,6 +109,35 @@ def markdown_table(folder: Path) -> str:
     return "\n".join(lines)
 
 
+def train(args: argparse.Namespace, kwargs: dict[str, Any], run_folder: Path) -> tuple[PEARL, float]:
+    """Train a PEARL model for ``args.steps`` steps, from the newest checkpoint in ``run_folder`` if there is one.
+
+    With ``args.checkpoint_every`` a checkpoint (model and replay buffer, the newest only) is saved that often, so
+    that an interrupted run resumes where it stopped.
+
+    :param args: the command line
+    :param kwargs: PEARL's keyword arguments
+    :param run_folder: the folder of the checkpoints (not committed)
+    :return: the trained model and the training seconds of every attempt together
+    """
+    run_folder.mkdir(parents=True, exist_ok=True)
+    checkpoint = latest_checkpoint(run_folder, needs_replay_buffer=True)
+    if checkpoint is not None and checkpoint.steps < args.steps:
+        model_path = prepare_resume(run_folder, checkpoint)
+        model = PEARL.load(model_path, env=gym.make(args.env))
+        model.load_replay_buffer(model_path.with_name("replay_buffer.pkl"))
+        print(f"resuming from the checkpoint at {checkpoint.steps} steps")
+    else:
+        model = PEARL("MlpPolicy", gym.make(args.env), seed=args.seed, **kwargs)
+    callback = None
+    if args.checkpoint_every:
+        callback = LatestCheckpointCallback(args.checkpoint_every, str(run_folder / CHECKPOINTS))
+    mark_attempt_start(run_folder)
+    start = time.perf_counter()
+    model.learn(args.steps - model.num_timesteps, callback=callback, reset_num_timesteps=False)
+    return model, time.perf_counter() - start + float(resume_record(run_folder)["carried_seconds"])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("variant", nargs="?", choices=sorted(VARIANTS))
@@ -106,6 +145,7 @@ def main() -> None:
     parser.add_argument("--env", default=POINT)
     parser.add_argument("--steps", type=int, default=100_000)
     parser.add_argument("--initial-episodes", type=int, help="reference schedule: initial episodes per task")
+    parser.add_argument("--checkpoint-every", type=int, default=0, help="save a checkpoint every N steps (0: none)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/pearl_reference"))
     parser.add_argument("--table", action="store_true", help="print the table of the results in --out, run nothing")
     args = parser.parse_args()
@@ -117,10 +157,10 @@ def main() -> None:
     th.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
     kwargs = variant_kwargs(args.variant, args.env, args.initial_episodes)
-    model = PEARL("MlpPolicy", gym.make(args.env), seed=args.seed, **kwargs)
-    start = time.perf_counter()
-    model.learn(args.steps)
-    seconds = time.perf_counter() - start
+    name = f"{args.env.removeprefix('MultiTask').removesuffix('-v0').lower()}_{args.variant}_seed{args.seed}"
+    if args.steps != 100_000:
+        name += f"_{args.steps // 1000}k"
+    model, seconds = train(args, kwargs, run_folder=args.out / "runs" / name)
     eval_env = gym.make(args.env)
     tasks = eval_env.unwrapped.test_tasks[: N_TASKS.get(args.env)]
     result = evaluate_adaptation(model, eval_env, n_episodes=5, tasks=tasks)
@@ -138,9 +178,6 @@ def main() -> None:
         "per_task_returns": result.returns.round(2).tolist(),
         "reference_protocol_adapted": round(protocol.adapted_mean, 2),
     }
-    name = f"{args.env.removeprefix('MultiTask').removesuffix('-v0').lower()}_{args.variant}_seed{args.seed}"
-    if args.steps != 100_000:
-        name += f"_{args.steps // 1000}k"
     model.save(args.out / f"{name}.zip")  # (not committed) for probes of the trained model
     (args.out / f"{name}.json").write_text(json.dumps(record, indent=1))
     print(json.dumps({key: value for key, value in record.items() if key != "per_task_returns"}))
