@@ -1,11 +1,11 @@
 """PEARL with the reference's defaults against the settings before the PEARL-reference issue, on held-out tasks.
 
 Usage: ``python benchmarks/pearl_reference.py VARIANT SEED [--env ENV] [--steps 100000] [--initial-episodes N]
-[--checkpoint-every N]``;
+[--checkpoint-every N] [--threads 1]``;
 ``python benchmarks/pearl_reference.py --table [--out DIR]`` prints the markdown table of every result in ``DIR``.
 
-Variants (``sb3_dtsinfer.PEARL``, one torch thread; on PointNav the nets of the Zoo entry, 128-128 and an encoder of
-128-128, elsewhere PEARL's 3 x 300):
+Variants (``sb3_dtsinfer.PEARL``, one torch thread unless ``--threads``; on PointNav the nets of the Zoo entry,
+128-128 and an encoder of 128-128, elsewhere PEARL's 3 x 300):
 
 - ``reference``: the defaults (the reference's schedule and step counts of the env family, 256 transitions per task
   x 16 tasks, KL summed over the meta-batch, critic loss without 0.5) and, on PointNav, point-robot's context batch
@@ -145,6 +145,7 @@ def main() -> None:
     parser.add_argument("--env", default=POINT)
     parser.add_argument("--steps", type=int, default=100_000)
     parser.add_argument("--initial-episodes", type=int, help="reference schedule: initial episodes per task")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (1: the timings of the results)")
     parser.add_argument("--checkpoint-every", type=int, default=0, help="save a checkpoint every N steps (0: none)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/pearl_reference"))
     parser.add_argument("--table", action="store_true", help="print the table of the results in --out, run nothing")
@@ -154,7 +155,7 @@ def main() -> None:
         return
     if args.variant is None or args.seed is None:
         parser.error("VARIANT and SEED are required (or --table)")
-    th.set_num_threads(1)
+    th.set_num_threads(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
     kwargs = variant_kwargs(args.variant, args.env, args.initial_episodes)
     name = f"{args.env.removeprefix('MultiTask').removesuffix('-v0').lower()}_{args.variant}_seed{args.seed}"
