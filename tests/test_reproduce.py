@@ -177,8 +177,10 @@ def test_plans_and_hyperparameters(tmp_path) -> None:
     assert entry["callback"][0]["sb3_dtsinfer.MetaEvalCallback"]["eval_freq"] == 1_000  # calls of 10 envs
     entry, steps = run_hyperparameters(RunSpec("promp", POINT, 0, "paper"), tmp_path)
     assert steps == 320_000_000 and "meta_batch_size" not in entry
+    entry, steps = run_hyperparameters(RunSpec("pearl", "MultiTaskCheetahVel-v0", 0, "small"), tmp_path)
+    assert steps == 100_000 and entry["initial_episodes"] == 1, "below 300k steps: the short initial sweep"
     entry, steps = run_hyperparameters(RunSpec("pearl", "MultiTaskCheetahVel-v0", 0, "medium"), tmp_path)
-    assert steps == 300_000 and entry["initial_episodes"] == 1, "below the paper budget: the short initial sweep"
+    assert steps == 300_000 and "initial_episodes" not in entry, "from 300k steps on: the reference's initial data"
     entry, steps = run_hyperparameters(RunSpec("oracle", POINT, 0, "medium"), tmp_path)
     assert steps == 100_000 and entry["callback"][0]["sb3_dtsinfer.MetaEvalCallback"]["env_kwargs"] == {"oracle": True}
     entry, steps = run_hyperparameters(RunSpec("rl2", POINT, 0, "paper"), tmp_path)

@@ -83,9 +83,12 @@ SMOKE_POLICY = {
 #: MAML and ProMP below the paper's budget: one iteration of the references' 40 tasks x 20 trajectories is 320k
 #: steps, more than a small budget; 5 tasks x 10 trajectories (20k steps) give the small budgets 2-5 iterations.
 GRADIENT_META_SHORT = {"meta_batch_size": 5, "rollouts_per_task": 10, "n_envs": 10}
-#: PEARL below the paper's budget: initial episodes per training task (the reference's 2000 steps on each of the 100
-#: Cheetah-Vel tasks are 200k steps, which a 100k-step run would spend without training).
+#: PEARL on the budgets below 300k steps: initial episodes per training task (the reference's 2000 steps on each of
+#: the 100 Cheetah-Vel tasks are 200k steps, which a 100k-step run would spend without training). From ``medium`` on
+#: PEARL collects the reference's initial data: at 300k steps it then trains 20 iterations (40k gradient steps,
+#: about 3.6 h on one CPU thread) where one initial episode would give 56 (112k gradient steps, about 10 h).
 PEARL_SHORT_INITIAL_EPISODES = 1
+PEARL_SHORT_INITIAL_BUDGETS = ("smoke", "small")
 N_EPISODES = 3
 #: Of them, how many only explore before the posterior is first inferred (see ``evaluate_adaptation``).
 EXPLORATION_EPISODES = 0
@@ -168,7 +171,7 @@ def run_hyperparameters(spec: RunSpec, work_dir: Path, steps: int | None = None)
     entry.update(flags)
     steps = steps or BUDGET_STEPS[spec.budget][spec.env] or int(float(entry["n_timesteps"]))
     entry["n_timesteps"] = steps
-    if zoo_algo == "pearl" and spec.budget != "paper":
+    if zoo_algo == "pearl" and spec.budget in PEARL_SHORT_INITIAL_BUDGETS:
         entry["initial_episodes"] = PEARL_SHORT_INITIAL_EPISODES
     if zoo_algo in ("maml", "promp") and spec.budget != "paper":
         entry.update(GRADIENT_META_SHORT)

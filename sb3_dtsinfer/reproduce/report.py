@@ -19,6 +19,7 @@ from sb3_dtsinfer.reproduce.plan import (
     N_REPEATS,
     PAPER_ABLATION,
     PAPER_COMPARISON,
+    PEARL_SHORT_INITIAL_BUDGETS,
     PEARL_SHORT_INITIAL_EPISODES,
 )
 
@@ -383,8 +384,9 @@ def write_report(results: Sequence[RunResult], experiments: Sequence[str], out: 
         "(`exploration_episodes`; PEARL's reference explores 2 and reports the next one). The paper's Tables I "
         "and II report training-task returns; each table here is given on held-out tasks and, where it has a "
         "paper counterpart or a navigation curve, on as many training tasks with the same protocol. PEARL runs "
-        "the reference's collection schedule; below the paper budget its initial data is "
-        f"{PEARL_SHORT_INITIAL_EPISODES} episode per training task instead of the reference's 2000 steps. "
+        "the reference's collection schedule and initial data (2000 steps per training task on the MuJoCo envs); "
+        f"on the {' and '.join(PEARL_SHORT_INITIAL_BUDGETS)} budgets the initial data is "
+        f"{PEARL_SHORT_INITIAL_EPISODES} episode per training task instead. "
         "MAML and ProMP adapt by inner gradient steps: their episode k is the mean return of a batch of "
         "trajectories after k - 1 steps; below the paper budget an iteration has "
         f"{GRADIENT_META_SHORT['meta_batch_size']} tasks x {GRADIENT_META_SHORT['rollouts_per_task']} trajectories "
