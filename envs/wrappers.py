@@ -13,6 +13,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.wrappers import RescaleAction
 
 
 class _ObservationCorruption(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
@@ -187,17 +188,23 @@ class RL2Wrapper(RandomTrainTask):
     reset on the same task and ``info["trial_episode_done"]`` is set. Each trial starts on a random training task
     (or the one :meth:`set_task` pinned); the hidden state is the adaptation.
 
+    The actions are in ``[-1, 1]`` (gymnasium's ``RescaleAction`` maps them onto the env's bounds), as in the
+    references' normalized envs: SB3's Gaussian policy starts at a standard deviation of 1, which on PointNav's
+    bounds of +-0.1 would clip almost every action and leave PPO's gradient with nothing to follow.
+
     :param env: a multi-task env of :mod:`sb3_dtsinfer.envs` with a 1-D Box observation and a Box action space
     :param trial_episodes: episodes per trial (the evaluation protocol's 3 by default)
     """
 
     def __init__(self, env: gym.Env, trial_episodes: int = 3) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, trial_episodes=trial_episodes)  # before RandomTrainTask's
-        super().__init__(env)
-        obs_space, action_space = env.observation_space, env.action_space
+        obs_space = env.observation_space
         flat_box = isinstance(obs_space, spaces.Box) and len(obs_space.shape) == 1
-        if not flat_box or not isinstance(action_space, spaces.Box):
+        if not flat_box or not isinstance(env.action_space, spaces.Box):
             raise ValueError("RL2Wrapper needs a 1-D Box observation space and a Box action space")
+        unit_box = (env.action_space.low == -1.0).all() and (env.action_space.high == 1.0).all()
+        super().__init__(env if unit_box else RescaleAction(env, -1.0, 1.0))  # (rebuilt from a spec: already unit)
+        action_space = self.action_space
         if int(trial_episodes) < 1:
             raise ValueError(f"trial_episodes must be >= 1, got {trial_episodes}")
         self.trial_episodes = int(trial_episodes)

@@ -183,6 +183,18 @@ def test_rl2_wrapper_observation_and_trial_boundaries() -> None:
         RL2Wrapper(gym.make("MultiTaskPointNav-v0"), trial_episodes=0)
 
 
+def test_rl2_wrapper_acts_in_the_unit_box_on_the_env_bounds() -> None:
+    env = RL2Wrapper(gym.make("MultiTaskPointNav-v0"))
+    assert (env.action_space.low == -1.0).all() and (env.action_space.high == 1.0).all()
+    env.reset(seed=0)
+    obs, *_ = env.step(np.array([1.0, -0.5], dtype=np.float32))
+    np.testing.assert_allclose(obs[:2], [0.1, -0.05], rtol=1e-6, err_msg="PointNav's bounds are +-0.1 per step")
+    np.testing.assert_allclose(obs[2:4], [1.0, -0.5], err_msg="the observed previous action is the policy's")
+    rebuilt = gym.make(env.spec)
+    rebuilt.reset(seed=0)
+    np.testing.assert_allclose(rebuilt.step(np.array([1.0, -0.5], dtype=np.float32))[0], obs, rtol=1e-6)
+
+
 @pytest.mark.parametrize(
     ("wrapper", "kwargs"),
     [
