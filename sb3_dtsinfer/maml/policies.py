@@ -9,6 +9,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.torch_layers import create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
@@ -99,6 +100,7 @@ class MetaGaussianPolicy(BasePolicy):
         return Normal(mean, log_std.exp())
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        observation = preprocess_obs(observation, self.observation_space)  # float32, as the nets (MuJoCo: float64)
         distribution = self.distribution(observation, self.acting_parameters)  # type: ignore[arg-type]
         actions = distribution.mean if deterministic else distribution.sample()
         return actions.clamp(-1.0, 1.0)

@@ -100,6 +100,13 @@ def test_adapted_parameters_act_until_reset(tiny_gradient_meta: Callable[..., An
     np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], before)
 
 
+def test_predict_takes_float64_observations(tiny_gradient_meta: Callable[..., Any]) -> None:
+    model = tiny_gradient_meta(MAML)
+    obs = np.zeros((1, 2), dtype=np.float32) + 0.3
+    expected = model.predict(obs, deterministic=True)[0]
+    np.testing.assert_allclose(model.predict(obs.astype(np.float64), deterministic=True)[0], expected, rtol=1e-6)
+
+
 @pytest.mark.parametrize(
     ("name", "value"),
     [("max_kl", 0.0), ("cg_iterations", 0), ("cg_damping", -1.0), ("line_search_steps", 0), ("line_search_ratio", 1.0)],
