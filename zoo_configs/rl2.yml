@@ -16,6 +16,10 @@ MultiTaskPointNav-v0:
   gamma: 0.99
   gae_lambda: 0.95
   ent_coef: 0.0
+  # PointNav's reward -|p - g|^2 grows without bound as the point runs away: without scaling, the value function
+  # explained none of the returns and the policy ran away (README, RL^2). Only the reward: the evaluation envs are
+  # not normalized.
+  normalize: "{'norm_obs': False, 'norm_reward': True}"
   policy_kwargs: "dict(net_arch=[128, 128], lstm_hidden_size=128, ortho_init=False)"
   callback:
     - sb3_dtsinfer.MetaEvalCallback:
