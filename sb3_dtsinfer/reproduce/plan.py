@@ -85,8 +85,9 @@ SMOKE_POLICY = {
 GRADIENT_META_SHORT = {"meta_batch_size": 5, "rollouts_per_task": 10, "n_envs": 10}
 #: PEARL on the budgets below 300k steps: initial episodes per training task (the reference's 2000 steps on each of
 #: the 100 Cheetah-Vel tasks are 200k steps, which a 100k-step run would spend without training). From ``medium`` on
-#: PEARL collects the reference's initial data: at 300k steps it then trains 20 iterations (40k gradient steps,
-#: about 3.6 h on one CPU thread) where one initial episode would give 56 (112k gradient steps, about 10 h).
+#: PEARL collects the reference's initial data: at 300k steps on Cheetah-Vel it then trains 20 iterations (40k
+#: gradient steps, at most 3.6 h at the 0.32 s per gradient step measured on one CPU thread) where one initial episode
+#: would give 56 (112k gradient steps, up to 10 h).
 PEARL_SHORT_INITIAL_EPISODES = 1
 PEARL_SHORT_INITIAL_BUDGETS = ("smoke", "small")
 N_EPISODES = 3
