@@ -19,16 +19,18 @@ Variants (``sb3_dtsinfer.PEARL``, one torch thread unless ``--threads``; on Poin
 - ``reference_kl_sixteenth``: the defaults with ``kl_weight=0.1 / 16``: the summed KL as strong as the old mean KL;
 - ``reference_visit_context``: the defaults with ``context_sampling="visit"``: each training posterior is that of the
   first whole episodes of the task's visit, as the agent acts on them (DTSInfer's default);
+- ``reference_reward_scale_1``: the defaults with ``reward_scale=1``: critic targets 5 times smaller (PointNav's
+  reward ``-d**2`` grows without bound as the point wanders off, and the failed seeds' critic losses reach 1e3-1e4);
 - ``before``: the settings before the issue, through today's options: the interleaved schedule (one gradient step
   per env step after a 10k-step random warm-up), 16 transitions per task (256 per gradient step), visits of 2 prior
   and 3 extra RL episodes, context batch 100, and ``kl_weight=0.0125``: the old loss ``0.5 * critic + 0.1 *
   mean_KL`` is half of ``critic + 0.0125 * sum_KL`` over 16 tasks, and Adam does not see a constant factor.
 
-Each run trains ``--steps`` steps and writes ``<out>/<env>_<variant>_seed<k>[_<steps>k].json`` and the model zip
-(not committed): training time (of every attempt, when a run resumed from its checkpoint in ``<out>/runs/``) and
-gradient steps, the adaptation curve on the held-out tasks (5 episodes from the
-prior, posterior sampling, deterministic actions; PointNav: the 20 goals of the DTSInfer fidelity runs) and the
-reference's protocol (2 exploration trajectories on prior samples, the 3rd reported).
+Each run trains ``--steps`` steps, printing SB3's training table (critic loss, summed task KL), and writes
+``<out>/<env>_<variant>_seed<k>[_<steps>k].json`` and the model zip (not committed): training time (of every
+attempt, when a run resumed from its checkpoint in ``<out>/runs/``) and gradient steps, the adaptation curve on the
+held-out tasks (5 episodes from the prior, posterior sampling, deterministic actions; PointNav: the 20 goals of the
+DTSInfer fidelity runs) and the reference's protocol (2 exploration trajectories on prior samples, the 3rd reported).
 """
 
 from __future__ import annotations
@@ -61,6 +63,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "reference_context_256": {"context_batch_size": 256},
     "reference_kl_sixteenth": {"kl_weight": 0.1 / 16},
     "reference_visit_context": {"context_sampling": "visit"},
+    "reference_reward_scale_1": {"reward_scale": 1.0},
     "before": {
         "schedule": "interleaved",
         "batch_size": 16,
@@ -128,7 +131,7 @@ def train(args: argparse.Namespace, kwargs: dict[str, Any], run_folder: Path) ->
         model.load_replay_buffer(model_path.with_name("replay_buffer.pkl"))
         print(f"resuming from the checkpoint at {checkpoint.steps} steps")
     else:
-        model = PEARL("MlpPolicy", gym.make(args.env), seed=args.seed, **kwargs)
+        model = PEARL("MlpPolicy", gym.make(args.env), seed=args.seed, verbose=1, **kwargs)
     callback = None
     if args.checkpoint_every:
         callback = LatestCheckpointCallback(args.checkpoint_every, str(run_folder / CHECKPOINTS))
