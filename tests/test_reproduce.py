@@ -5,6 +5,9 @@ from __future__ import annotations
 import csv
 import json
 import shutil
+import socket
+import subprocess
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -31,6 +34,7 @@ from sb3_dtsinfer.reproduce import (
     run_hyperparameters,
     write_report,
 )
+from sb3_dtsinfer.reproduce.locks import LOCK, claim_run, lock_holder
 
 SMOKE = ["--experiment", "navigation", "--budget", "smoke", "--seeds", "1", "--algos", "dtsinfer", "td3"]
 
@@ -151,6 +155,29 @@ def test_a_truncated_result_is_reported_and_run_again(smoke, tmp_path, capsys) -
     assert "is unreadable" in output and "1 of 2 runs already finished; running 1" in output
     assert json.loads(result_json.read_text())["steps"] == 1200 and len(results) == 2
     assert not list(out.rglob("*.partial")), "results are written whole, then renamed"
+
+
+def test_a_run_that_another_invocation_trains_is_skipped_and_a_stale_lock_taken_over(smoke, tmp_path, capsys) -> None:
+    out = _copy(smoke, tmp_path)
+    folder = out / "runs" / "td3" / POINT / "seed0"
+    (folder / "result.json").unlink()
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        assert claim_run(folder) is None and claim_run(folder) is None, "a lock of this process is its own"
+        (folder / LOCK).write_text(json.dumps({"pid": sleeper.pid, "host": socket.gethostname()}))
+        capsys.readouterr()
+        results = main([*SMOKE, "--out", str(out)])
+        output = capsys.readouterr().out
+        assert f"skipping td3 on {POINT} seed 0: process {sleeper.pid} is training it" in output
+        assert "1 of 2 runs already finished; running 0" in output and len(results) == 1
+        assert not (folder / "result.json").exists() and lock_holder(folder) == sleeper.pid, "left to its holder"
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+    assert lock_holder(folder) is None, "the holder died: the lock is stale"
+    results = main([*SMOKE, "--out", str(out)])
+    assert "1 of 2 runs already finished; running 1" in capsys.readouterr().out and len(results) == 2
+    assert (folder / "result.json").is_file() and not (folder / LOCK).exists(), "released when the run ended"
 
 
 def test_runs_on_a_local_ray_instance(smoke, tmp_path, capsys) -> None:
@@ -303,6 +330,33 @@ def test_an_interrupted_run_resumes_from_its_latest_checkpoint(tmp_path, monkeyp
         "checkpoint_1200_steps.zip",
         "checkpoint_replay_buffer_1200_steps.pkl",
     ], "only the newest checkpoint is kept"
+
+
+def test_a_run_stopped_after_its_last_checkpoint_is_measured_without_training_again(tmp_path, monkeypatch) -> None:
+    """Stopped between training and its result (here: its measurement fails): the rerun measures the checkpoint
+    that has every step instead of training from scratch."""
+    from sb3_dtsinfer import DTSInfer
+    from sb3_dtsinfer.reproduce import execute
+
+    monkeypatch.setitem(CHECKPOINT_STEPS, "smoke", 600)
+    spec, folder = RunSpec("dtsinfer", POINT, 0, "smoke"), tmp_path / "run"
+    measure = execute.measure
+
+    def failing_measure(*args, **kwargs):
+        raise RuntimeError("stopped")
+
+    monkeypatch.setattr(execute, "measure", failing_measure)
+    with pytest.raises(RuntimeError, match="stopped"):
+        execute.execute_run(spec, str(folder))
+    monkeypatch.setattr(execute, "measure", measure)
+
+    def no_learn(self, total_timesteps, **kwargs):
+        raise AssertionError("trained again")
+
+    monkeypatch.setattr(DTSInfer, "learn", no_learn)
+    result = execute.execute_run(spec, str(folder))
+    assert result.steps == 1200 and result.curve.timesteps == [240, 480, 720, 960, 1200]
+    assert json.loads((folder / "resume.json").read_text())["resumed_from"] == [1200] and result.wall_seconds > 0
 
 
 def test_ctrl_c_cancels_queued_runs_and_stops_running_ones(tmp_path, request) -> None:

@@ -22,11 +22,13 @@ from stable_baselines3.common.utils import set_random_seed
 from sb3_dtsinfer.evaluate import NOISE_MODELS, evaluate_under_noise
 from sb3_dtsinfer.reproduce.checkpoints import (
     RESUME_RECORD,
+    Checkpoint,
     latest_checkpoint,
     mark_attempt_start,
     prepare_resume,
     resume_record,
 )
+from sb3_dtsinfer.reproduce.locks import LOCK, claim_run, release_run
 from sb3_dtsinfer.reproduce.plan import EXPLORATION_EPISODES, N_EPISODES, N_REPEATS, RunSpec, run_hyperparameters
 
 if TYPE_CHECKING:
@@ -144,12 +146,35 @@ def train_and_evaluate(
     :return: the training wall time; per noise model, :data:`~sb3_dtsinfer.reproduce.plan.N_EPISODES` adaptation
         episodes per held-out task; the same clean on the training tasks
     """
-    from sb3_dtsinfer.train import main as zoo_train
-
     folder.mkdir(parents=True, exist_ok=True)
     algo_class = zoo_algo_class(spec)
     checkpoint = latest_checkpoint(folder, issubclass(algo_class, OffPolicyAlgorithm))
-    resumed = checkpoint is not None and checkpoint.steps < steps
+    if checkpoint is not None and checkpoint.steps >= steps:  # trained whole, stopped before its result was written
+        prepare_resume(folder, checkpoint)  # counts that attempt's time up to the checkpoint
+        wall_seconds, model_path = float(resume_record(folder)["carried_seconds"]), checkpoint.model
+    else:
+        wall_seconds = _train(spec, folder, entry, steps, checkpoint)
+        model_path = saved_model(folder, spec)
+    model = algo_class.load(model_path, device="cpu")
+    if model.num_timesteps < steps:  # the Zoo saves the model of an interrupted run too
+        raise RuntimeError(f"{spec.algo} on {spec.env} seed {spec.seed} trained {model.num_timesteps} of {steps} steps")
+    held_out = measure(model, spec, entry, noises, n_tasks, "test", N_REPEATS)
+    return wall_seconds, held_out, measure(model, spec, entry, ["none"], len(held_out["none"].tasks), "train")["none"]
+
+
+def _train(spec: RunSpec, folder: Path, entry: dict[str, Any], steps: int, checkpoint: Checkpoint | None) -> float:
+    """Train ``spec`` through the Zoo for ``steps`` steps, from ``checkpoint`` if it has fewer.
+
+    :param spec: the run
+    :param folder: the run's folder
+    :param entry: the Zoo entry to train on
+    :param steps: training steps in all
+    :param checkpoint: the run's latest checkpoint (``None``: none)
+    :return: the training wall time of every attempt together
+    """
+    from sb3_dtsinfer.train import main as zoo_train
+
+    resumed = checkpoint is not None
     argv = ["--algo", spec.zoo_algo, "--env", spec.env, "-f", str(folder / "logs"), "--seed", str(spec.seed)]
     if resumed:
         earlier_curve = LearningCurve.load_until(folder / "evaluations.npz", checkpoint.steps)
@@ -168,11 +193,7 @@ def train_and_evaluate(
         wall_seconds = time.perf_counter() - start + float(resume_record(folder)["carried_seconds"])  # 0 unless resumed
     if resumed:
         earlier_curve.followed_by(LearningCurve.load(folder / "evaluations.npz")).save(folder / "evaluations.npz")
-    model = algo_class.load(saved_model(folder, spec), device="cpu")
-    if model.num_timesteps < steps:  # the Zoo saves the model of an interrupted run too
-        raise RuntimeError(f"{spec.algo} on {spec.env} seed {spec.seed} trained {model.num_timesteps} of {steps} steps")
-    held_out = measure(model, spec, entry, noises, n_tasks, "test", N_REPEATS)
-    return wall_seconds, held_out, measure(model, spec, entry, ["none"], len(held_out["none"].tasks), "train")["none"]
+    return wall_seconds
 
 
 def zoo_algo_class(spec: RunSpec) -> type[BaseAlgorithm]:
@@ -377,19 +398,45 @@ def run_all(
         pending = []
     else:
         results = {spec: None if r is None else add_missing_measurements(out, r) for spec, r in results.items()}
+    pending = claim_runs(out, pending)
     print(f"{finished} of {len(specs)} runs already finished; running {len(pending)}")
-    with Progress() as progress:
-        bar = progress.add_task("runs", total=len(pending))
-        for result in _execute(pending, out, workers, ray_address):
-            save_result(out, result)
-            spec = result.spec
-            results[spec] = result
-            progress.console.print(
-                f"{spec.algo} on {spec.env} seed {spec.seed}: return by episode "
-                f"{np.round(result.returns['none'], 1).tolist()} ({result.wall_seconds:.0f} s)"
-            )
-            progress.advance(bar)
+    try:
+        with Progress() as progress:
+            bar = progress.add_task("runs", total=len(pending))
+            for result in _execute(pending, out, workers, ray_address):
+                save_result(out, result)
+                spec = result.spec
+                release_run(out / spec.folder)
+                results[spec] = result
+                progress.console.print(
+                    f"{spec.algo} on {spec.env} seed {spec.seed}: return by episode "
+                    f"{np.round(result.returns['none'], 1).tolist()} ({result.wall_seconds:.0f} s)"
+                )
+                progress.advance(bar)
+    finally:
+        for spec in pending:
+            release_run(out / spec.folder)
     return [results[spec] for spec in specs if results[spec] is not None]
+
+
+def claim_runs(out: Path, specs: Sequence[RunSpec]) -> list[RunSpec]:
+    """Lock the folders of ``specs`` for this process (:mod:`~sb3_dtsinfer.reproduce.locks`) and return those it
+    locked; a run that another live invocation is training is left to it, with a message.
+
+    :param out: the output folder
+    :param specs: the runs to train
+    """
+    claimed = []
+    for spec in specs:
+        holder = claim_run(out / spec.folder)
+        if holder is None:
+            claimed.append(spec)
+        else:
+            print(
+                f"skipping {spec.algo} on {spec.env} seed {spec.seed}: process {holder} is training it "
+                f"(remove {out / spec.folder / LOCK} if that process is gone)"
+            )
+    return claimed
 
 
 def _execute(specs: Sequence[RunSpec], out: Path, workers: int, ray_address: str | None) -> Iterable[RunResult]:
