@@ -19,6 +19,7 @@ LOCK = "running.lock"
 
 
 def _is_alive(pid: int) -> bool:
+    """Whether a process with this PID runs on this host (signal 0 checks without sending anything)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
