@@ -91,7 +91,7 @@ def latest_checkpoint(run_folder: Path, needs_replay_buffer: bool) -> Checkpoint
 
 def prepare_resume(run_folder: Path, checkpoint: Checkpoint) -> Path:
     """Copy ``checkpoint`` into the run's ``resume/`` folder as the Zoo's ``-i`` loads it, and record the training
-    time that the checkpoint kept (from the interrupted attempt's start to the checkpoint's save).
+    time that the checkpoint kept (:func:`record_interrupted_attempt`).
 
     :param run_folder: the run's folder
     :param checkpoint: the checkpoint to resume from
@@ -104,6 +104,17 @@ def prepare_resume(run_folder: Path, checkpoint: Checkpoint) -> Path:
     shutil.copy2(checkpoint.model, resume / "model.zip")
     if checkpoint.replay_buffer is not None:
         shutil.copy2(checkpoint.replay_buffer, resume / "replay_buffer.pkl")
+    record_interrupted_attempt(run_folder, checkpoint)
+    return resume / "model.zip"
+
+
+def record_interrupted_attempt(run_folder: Path, checkpoint: Checkpoint) -> None:
+    """Add the training time that ``checkpoint`` kept (from the interrupted attempt's start to the checkpoint's save)
+    to the run's ``resume.json``, unless an earlier attempt wrote the checkpoint (its time is counted already).
+
+    :param run_folder: the run's folder
+    :param checkpoint: the checkpoint that the run goes on from
+    """
     record = resume_record(run_folder)
     saved, mark = checkpoint.model.stat().st_mtime, run_folder / ATTEMPT_STARTED
     started = float(mark.read_text()) if mark.is_file() else saved  # no mark: the attempt's time is unknown
@@ -111,7 +122,6 @@ def prepare_resume(run_folder: Path, checkpoint: Checkpoint) -> Path:
         record["carried_seconds"] += saved - started
         record["resumed_from"].append(checkpoint.steps)
         (run_folder / RESUME_RECORD).write_text(json.dumps(record))
-    return resume / "model.zip"
 
 
 def resume_record(run_folder: Path) -> dict[str, list[int] | float]:

@@ -26,6 +26,7 @@ from sb3_dtsinfer.reproduce.checkpoints import (
     latest_checkpoint,
     mark_attempt_start,
     prepare_resume,
+    record_interrupted_attempt,
     resume_record,
 )
 from sb3_dtsinfer.reproduce.locks import LOCK, claim_run, release_run
@@ -150,7 +151,7 @@ def train_and_evaluate(
     algo_class = zoo_algo_class(spec)
     checkpoint = latest_checkpoint(folder, issubclass(algo_class, OffPolicyAlgorithm))
     if checkpoint is not None and checkpoint.steps >= steps:  # trained whole, stopped before its result was written
-        prepare_resume(folder, checkpoint)  # counts that attempt's time up to the checkpoint
+        record_interrupted_attempt(folder, checkpoint)
         wall_seconds, model_path = float(resume_record(folder)["carried_seconds"]), checkpoint.model
     else:
         wall_seconds = _train(spec, folder, entry, steps, checkpoint)
@@ -406,7 +407,6 @@ def run_all(
             for result in _execute(pending, out, workers, ray_address):
                 save_result(out, result)
                 spec = result.spec
-                release_run(out / spec.folder)
                 results[spec] = result
                 progress.console.print(
                     f"{spec.algo} on {spec.env} seed {spec.seed}: return by episode "
