@@ -23,6 +23,8 @@ Variants (``sb3_dtsinfer.PEARL``, one torch thread unless ``--threads``; on Poin
   reward ``-d**2`` grows without bound as the point wanders off, and the failed seeds' critic losses reach 1e3-1e4);
 - ``reference_reward_scale_1_auto_entropy``: the same with a learned entropy coefficient (``ent_coef="auto"``): with
   the coefficient fixed at 1, a 5 times smaller reward gives the entropy term 5 times more weight;
+- ``reference_reward_scale_2``: the defaults with ``reward_scale=2``, between the scale 1 that stays stable without
+  learning and the reference's 5 that blows up on two of three PointNav seeds;
 - ``before``: the settings before the issue, through today's options: the interleaved schedule (one gradient step
   per env step after a 10k-step random warm-up), 16 transitions per task (256 per gradient step), visits of 2 prior
   and 3 extra RL episodes, context batch 100, and ``kl_weight=0.0125``: the old loss ``0.5 * critic + 0.1 *
@@ -67,6 +69,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "reference_visit_context": {"context_sampling": "visit"},
     "reference_reward_scale_1": {"reward_scale": 1.0},
     "reference_reward_scale_1_auto_entropy": {"reward_scale": 1.0, "ent_coef": "auto"},
+    "reference_reward_scale_2": {"reward_scale": 2.0},
     "before": {
         "schedule": "interleaved",
         "batch_size": 16,
