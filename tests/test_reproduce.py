@@ -95,6 +95,7 @@ def test_result_json_keeps_its_format(smoke) -> None:
         "curve",
         "train_returns",
         "repeat_returns",
+        "torch_threads",
     ]
     assert saved["spec"] == {"algo": "dtsinfer", "env": POINT, "seed": 0, "budget": "smoke"}
     assert list(saved["returns"]) == ["none", "gaussian", "stride", "dropout"] and saved["n_tasks"] == 3
@@ -105,6 +106,19 @@ def test_result_json_keeps_its_format(smoke) -> None:
         assert np.mean(repeats) == pytest.approx(saved["returns"][noise][-1]), "the returns are their mean"
     assert saved["steps"] == 1200 and list(saved["curve"]) == ["timesteps", "results"]
     assert load_result(out, results[0].spec) == RunResult.from_json(json.dumps(saved)) == results[0]
+    del saved["torch_threads"]
+    assert RunResult.from_json(json.dumps(saved)).torch_threads == 1, "results from before the option: one thread"
+
+
+def test_threads_sets_the_torch_threads_of_each_run_and_the_csv_records_them(smoke, tmp_path) -> None:
+    out = _copy(smoke, tmp_path)
+    shutil.rmtree(out / "runs" / "td3")
+    results = main([*SMOKE, "--out", str(out), "--threads", "2"])
+    assert [(r.spec.algo, r.torch_threads) for r in results] == [("dtsinfer", 1), ("td3", 2)]
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert [(row["algo"], row["torch_threads"]) for row in rows] == [("dtsinfer", "1"), ("td3", "2")]
+    with pytest.raises(SystemExit):
+        main([*SMOKE, "--out", str(out), "--threads", "0"])
 
 
 def test_a_finished_run_is_not_run_again(smoke, tmp_path, capsys) -> None:

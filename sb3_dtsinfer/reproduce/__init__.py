@@ -20,8 +20,9 @@ upper bound of their tables. Budgets: ``smoke`` (1200 steps, tiny nets), ``small
 ``medium`` (PointNav 100k, MuJoCo 300k) and ``paper`` (the packaged entries' budgets: 1M steps).
 
 Every (algorithm, env, seed) is one run, trained through the Zoo (``python -m sb3_dtsinfer.train``) on its packaged
-YAML entry with the budget's overrides, in its own process (``--workers K`` at a time), or as a task on a Ray cluster
-(``--ray ADDRESS``; ``--ray local`` starts a local instance of ``--workers`` CPUs). Each run is then measured with
+YAML entry with the budget's overrides, in its own process (``--workers K`` at a time) with ``--threads`` torch
+threads (default 1), or as a task of as many CPUs on a Ray cluster (``--ray ADDRESS``; ``--ray local`` starts a local
+instance of ``--workers`` CPUs). Each run is then measured with
 :func:`~sb3_dtsinfer.evaluate_adaptation` on held-out tasks (3 episodes from the prior), clean and under the three
 noise models. Finished runs (``DIR/runs/<algo>/<env>/seed<k>/result.json``) are not run again. With the ``medium``
 and ``paper`` budgets a run saves a checkpoint (model and replay buffer, the newest only) every 50k / 100k steps

@@ -32,11 +32,12 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--envs", nargs="+", choices=list(ENV_IDS), default=None, help="only these envs")
     parser.add_argument("--out", type=Path, required=True, help="output folder (finished runs in it are kept)")
     parser.add_argument("--workers", type=int, default=1, help="runs at a time (processes, or CPUs of --ray local)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads per run (default 1)")
     parser.add_argument("--ray", default=None, metavar="ADDRESS", help="run on Ray: 'auto', an address or 'local'")
     parser.add_argument("--report-only", action="store_true", help="run nothing: report the finished runs")
     args = parser.parse_args(argv)
-    if args.seeds < 1 or args.workers < 1:
-        parser.error("--seeds and --workers must be >= 1")
+    if min(args.seeds, args.workers, args.threads) < 1:
+        parser.error("--seeds, --workers and --threads must be >= 1")
     if "all" in args.experiment:
         args.experiment = list(EXPERIMENTS)
     return args
@@ -69,7 +70,7 @@ def main(argv: Sequence[str] | None = None) -> list[RunResult]:
     if not specs:
         raise SystemExit("No run matches these experiments, --algos and --envs")
     args.out.mkdir(parents=True, exist_ok=True)
-    results = run_all(specs, args.out, args.workers, args.ray, args.report_only)
+    results = run_all(specs, args.out, args.workers, args.ray, args.report_only, args.threads)
     if not results:
         raise SystemExit(f"No finished run in {args.out} to report")
     write_results_csv(results, args.out / "results.csv")

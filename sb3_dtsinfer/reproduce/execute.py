@@ -99,6 +99,8 @@ class RunResult:
         the held-out tasks' protocol (the paper's Table I reports training-task returns)
     :param repeat_returns: noise model -> the last episode's mean return over the held-out tasks in each of the
         :data:`~sb3_dtsinfer.reproduce.plan.N_REPEATS` evaluations (``returns`` is their mean)
+    :param torch_threads: the torch threads the run trained with (``wall_seconds`` depends on them; results written
+        before the option existed trained with one)
 
     ``train_returns`` and ``repeat_returns`` are ``None`` in results written before they were measured, until
     :func:`add_missing_measurements` measures the run's saved model.
@@ -112,6 +114,7 @@ class RunResult:
     curve: LearningCurve
     train_returns: list[float] | None = None
     repeat_returns: dict[str, list[float]] | None = None
+    torch_threads: int = 1
 
     def to_json(self) -> str:
         """The ``result.json`` text (the spec and the curve as JSON objects)."""
@@ -273,17 +276,18 @@ def held_out_fields(results: dict[str, AdaptationResult]) -> dict[str, Any]:
     }
 
 
-def execute_run(spec: RunSpec, work_dir: str) -> RunResult:
+def execute_run(spec: RunSpec, work_dir: str, threads: int = 1) -> RunResult:
     """Train one run through the Zoo and measure it clean and under each noise model (in a worker process or a Ray
     task).
 
     :param spec: the run
     :param work_dir: its folder (Zoo logs, the zip, ``evaluations.npz``, ``train.log``), on the worker's node
+    :param threads: torch threads of the run (one per run when several share the cores)
     :return: the run's result, with its learning curve, so that it can be written where the driver runs
     """
     import torch as th
 
-    th.set_num_threads(1)
+    th.set_num_threads(threads)
     folder = Path(work_dir)
     entry, steps = run_hyperparameters(spec, folder)
     n_tasks = next(iter(entry["callback"][0].values())).get("n_tasks")
@@ -296,6 +300,7 @@ def execute_run(spec: RunSpec, work_dir: str) -> RunResult:
         curve=LearningCurve.load(folder / "evaluations.npz"),
         train_returns=train.mean.tolist(),
         **held_out_fields(results),
+        torch_threads=th.get_num_threads(),
     )
 
 
@@ -378,7 +383,12 @@ def load_result(out: Path, spec: RunSpec) -> RunResult | None:
 
 
 def run_all(
-    specs: Sequence[RunSpec], out: Path, workers: int, ray_address: str | None, report_only: bool = False
+    specs: Sequence[RunSpec],
+    out: Path,
+    workers: int,
+    ray_address: str | None,
+    report_only: bool = False,
+    threads: int = 1,
 ) -> list[RunResult]:
     """Run the specs not finished yet (skipping the others), with a progress bar; return the finished results.
 
@@ -390,6 +400,7 @@ def run_all(
     :param workers: runs at a time (processes, or the CPUs of a local Ray instance)
     :param ray_address: run as tasks on the Ray cluster at this address (``"local"``: start one); ``None``: processes
     :param report_only: run nothing, return the results of the runs already finished
+    :param threads: torch threads per run (a Ray task asks for as many CPUs)
     :return: the results of the finished runs, in the order of ``specs``
     """
     results = {spec: load_result(out, spec) for spec in specs}
@@ -404,7 +415,7 @@ def run_all(
     try:
         with Progress() as progress:
             bar = progress.add_task("runs", total=len(pending))
-            for result in _execute(pending, out, workers, ray_address):
+            for result in _execute(pending, out, workers, ray_address, threads):
                 save_result(out, result)
                 spec = result.spec
                 results[spec] = result
@@ -439,18 +450,21 @@ def claim_runs(out: Path, specs: Sequence[RunSpec]) -> list[RunSpec]:
     return claimed
 
 
-def _execute(specs: Sequence[RunSpec], out: Path, workers: int, ray_address: str | None) -> Iterable[RunResult]:
+def _execute(
+    specs: Sequence[RunSpec], out: Path, workers: int, ray_address: str | None, threads: int
+) -> Iterable[RunResult]:
     """Yield the results of ``specs`` as they finish: one fresh process per run, or Ray tasks.
 
     :param specs: the runs
     :param out: the output folder
     :param workers: processes at a time (or the CPUs of a local Ray instance)
     :param ray_address: the Ray cluster's address (``"local"``: start one); ``None``: a local process pool
+    :param threads: torch threads per run
     """
     if not specs:
         return
     if ray_address is not None:
-        yield from _execute_on_ray(specs, out, workers, ray_address)
+        yield from _execute_on_ray(specs, out, workers, ray_address, threads)
         return
     # a fresh process per run (spawned: no torch state shared with this one). multiprocessing's Pool, not
     # concurrent.futures: after a Ctrl-C, ProcessPoolExecutor's manager thread can wait for ever on a cancelled
@@ -458,7 +472,7 @@ def _execute(specs: Sequence[RunSpec], out: Path, workers: int, ray_address: str
     # workers are daemons and cannot start processes of their own: the Zoo's runs step their envs in-process
     pool = get_context("spawn").Pool(workers, maxtasksperchild=1)
     try:
-        jobs = [(spec, str((out / spec.folder).resolve())) for spec in specs]
+        jobs = [(spec, str((out / spec.folder).resolve()), threads) for spec in specs]
         yield from pool.imap_unordered(_execute_job, jobs, chunksize=1)
     except BaseException:  # Ctrl-C (or a failed run): drop the queued runs and stop the running ones now
         pool.terminate()
@@ -469,8 +483,8 @@ def _execute(specs: Sequence[RunSpec], out: Path, workers: int, ray_address: str
         pool.join()
 
 
-def _execute_job(job: tuple[RunSpec, str]) -> RunResult:
-    """:func:`execute_run` on a ``(spec, work_dir)`` pair (the form ``Pool.imap_unordered`` passes)."""
+def _execute_job(job: tuple[RunSpec, str, int]) -> RunResult:
+    """:func:`execute_run` on a ``(spec, work_dir, threads)`` tuple (the form ``Pool.imap_unordered`` passes)."""
     return execute_run(*job)
 
 
@@ -494,13 +508,16 @@ def _check_ray_starts_workers(ray: Any, timeout_s: float = RAY_WORKER_TIMEOUT_S)
         ) from error
 
 
-def _execute_on_ray(specs: Sequence[RunSpec], out: Path, workers: int, address: str) -> Iterable[RunResult]:
-    """Yield the results of ``specs`` as they finish, each run a Ray task of one CPU.
+def _execute_on_ray(
+    specs: Sequence[RunSpec], out: Path, workers: int, address: str, threads: int
+) -> Iterable[RunResult]:
+    """Yield the results of ``specs`` as they finish, each run a Ray task of ``threads`` CPUs.
 
     :param specs: the runs
     :param out: the output folder
     :param workers: the CPUs of a local instance (``address`` ``"local"``)
     :param address: the Ray cluster's address (``"auto"``, ``host:port``), or ``"local"``: start a local instance
+    :param threads: torch threads (and Ray CPUs) per run
     """
     try:
         import ray
@@ -512,8 +529,8 @@ def _execute_on_ray(specs: Sequence[RunSpec], out: Path, workers: int, address: 
         ray.init(address=address)
     try:
         _check_ray_starts_workers(ray)
-        task = ray.remote(num_cpus=1, max_retries=0)(execute_run)
-        pending = [task.remote(spec, str((out / spec.folder).resolve())) for spec in specs]
+        task = ray.remote(num_cpus=threads, max_retries=0)(execute_run)
+        pending = [task.remote(spec, str((out / spec.folder).resolve()), threads) for spec in specs]
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
             yield ray.get(done[0])

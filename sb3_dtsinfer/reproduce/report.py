@@ -28,7 +28,7 @@ def write_results_csv(results: Sequence[RunResult], path: Path) -> Path:
     """One row per run: algo, env, seed, budget, steps, the clean return by adaptation episode on the held-out tasks
     and on the training tasks (empty where not measured), the last held-out episode's return under each noise model,
     the standard deviation of the last episode's return over the repeated evaluations clean and under each noise model
-    (empty where not measured), the number of tasks and the training wall time.
+    (empty where not measured), the number of tasks, the training wall time and the torch threads it trained with.
 
     :param results: the runs' results
     :param path: the CSV file to write
@@ -39,7 +39,7 @@ def write_results_csv(results: Sequence[RunResult], path: Path) -> Path:
     noisy = [f"{noise}_ep{N_EPISODES}" for noise in NOISE_MODELS[1:]]
     spreads = [f"{noise}_ep{N_EPISODES}_eval_sd" for noise in NOISE_MODELS]
     header = ["algo", "env", "seed", "budget", "steps", *episodes, *train_episodes, *noisy, *spreads]
-    header += ["n_tasks", "wall_seconds"]
+    header += ["n_tasks", "wall_seconds", "torch_threads"]
     with path.open("w", newline="") as file:
         writer = csv.writer(file)
         writer.writerow(header)
@@ -50,7 +50,7 @@ def write_results_csv(results: Sequence[RunResult], path: Path) -> Path:
             last = [f"{result.returns[noise][-1]:.6g}" for noise in NOISE_MODELS[1:]]
             sds = ["" if (sd := eval_sd(result, noise)) is None else f"{sd:.6g}" for noise in NOISE_MODELS]
             row = [spec.algo, spec.env, spec.seed, spec.budget, result.steps, *clean, *train, *last, *sds]
-            writer.writerow([*row, result.n_tasks, f"{result.wall_seconds:.1f}"])
+            writer.writerow([*row, result.n_tasks, f"{result.wall_seconds:.1f}", result.torch_threads])
     return path
 
 
