@@ -25,6 +25,8 @@ Variants (``sb3_dtsinfer.PEARL``, one torch thread unless ``--threads``; on Poin
   the coefficient fixed at 1, a 5 times smaller reward gives the entropy term 5 times more weight;
 - ``reference_reward_scale_2``: the defaults with ``reward_scale=2``, between the scale 1 that stays stable without
   learning and the reference's 5 that blows up on two of three PointNav seeds;
+- ``reference_rank_one``: the defaults with DTSInfer's PointNav factor (``task_factor="rank_one"``: each context
+  transition a linear-Gaussian observation of ``z``): whether PEARL's posterior learns the goal with it;
 - ``before``: the settings before the issue, through today's options: the interleaved schedule (one gradient step
   per env step after a 10k-step random warm-up), 16 transitions per task (256 per gradient step), visits of 2 prior
   and 3 extra RL episodes, context batch 100, and ``kl_weight=0.0125``: the old loss ``0.5 * critic + 0.1 *
@@ -70,6 +72,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "reference_reward_scale_1": {"reward_scale": 1.0},
     "reference_reward_scale_1_auto_entropy": {"reward_scale": 1.0, "ent_coef": "auto"},
     "reference_reward_scale_2": {"reward_scale": 2.0},
+    "reference_rank_one": {"policy_kwargs": {"task_factor": "rank_one"}},
     "before": {
         "schedule": "interleaved",
         "batch_size": 16,
@@ -86,7 +89,11 @@ N_TASKS: dict[str, int | None] = {POINT: 20}
 def variant_kwargs(variant: str, env_id: str, initial_episodes: int | None) -> dict[str, Any]:
     kwargs = dict(VARIANTS[variant])
     if env_id == POINT:
-        kwargs["policy_kwargs"] = {"net_arch": [128, 128], "task_encoder_arch": [128, 128]}
+        kwargs["policy_kwargs"] = {
+            "net_arch": [128, 128],
+            "task_encoder_arch": [128, 128],
+            **kwargs.get("policy_kwargs", {}),
+        }
         kwargs.setdefault("context_batch_size", 64)  # point-robot's
     if initial_episodes is not None and kwargs.get("schedule", "reference") == "reference":
         kwargs["initial_episodes"] = initial_episodes
