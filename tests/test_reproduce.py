@@ -391,10 +391,11 @@ def test_ctrl_c_cancels_queued_runs_and_stops_running_ones(tmp_path, request) ->
     # was SIG_IGN here, and the four runs finished untouched)
     previous_handler = signal.signal(signal.SIGINT, signal.default_int_handler)
     request.addfinalizer(lambda: signal.signal(signal.SIGINT, previous_handler))
+    request.addfinalizer(timer.cancel)  # a test that fails before the interrupt leaves no SIGINT for the next ones
     timer.start()
     start = time.perf_counter()
     with pytest.raises(KeyboardInterrupt):
-        for _ in _execute(specs, tmp_path, 1, None):
+        for _ in _execute(specs, tmp_path, 1, None, threads=1):
             pass
     assert time.perf_counter() - start < 30, "the interrupt does not wait for the queued runs"
     assert not list(tmp_path.rglob("result.json"))
