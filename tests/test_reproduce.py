@@ -419,7 +419,7 @@ def test_a_local_ray_instance_binds_to_the_loopback(monkeypatch, tmp_path) -> No
 
     monkeypatch.setattr(ray, "init", recording_init)
     with pytest.raises(RuntimeError, match="recorded"):
-        list(_execute_on_ray([RunSpec("td3", POINT, 0, "smoke")], tmp_path, 1, "local"))
+        list(_execute_on_ray([RunSpec("td3", POINT, 0, "smoke")], tmp_path, 1, "local", threads=1))
     assert seen["_node_ip_address"] == "127.0.0.1" and seen["include_dashboard"] is False
 
 
