@@ -27,6 +27,9 @@ Variants (``sb3_dtsinfer.PEARL``, one torch thread unless ``--threads``; on Poin
   learning and the reference's 5 that blows up on two of three PointNav seeds;
 - ``reference_rank_one``: the defaults with DTSInfer's PointNav factor (``task_factor="rank_one"``: each context
   transition a linear-Gaussian observation of ``z``): whether PEARL's posterior learns the goal with it;
+- ``reference_clip_10``: the defaults with ``max_grad_norm=10`` (SB3's DQN default): each optimizer step's joint
+  gradient norm clipped, against the critic that diverges on some PointNav seeds at reward scale 5;
+- ``reference_rank_one_clip_10``: ``reference_rank_one`` with the same clipping;
 - ``before``: the settings before the issue, through today's options: the interleaved schedule (one gradient step
   per env step after a 10k-step random warm-up), 16 transitions per task (256 per gradient step), visits of 2 prior
   and 3 extra RL episodes, context batch 100, and ``kl_weight=0.0125``: the old loss ``0.5 * critic + 0.1 *
@@ -73,6 +76,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "reference_reward_scale_1_auto_entropy": {"reward_scale": 1.0, "ent_coef": "auto"},
     "reference_reward_scale_2": {"reward_scale": 2.0},
     "reference_rank_one": {"policy_kwargs": {"task_factor": "rank_one"}},
+    "reference_clip_10": {"max_grad_norm": 10.0},
+    "reference_rank_one_clip_10": {"policy_kwargs": {"task_factor": "rank_one"}, "max_grad_norm": 10.0},
     "before": {
         "schedule": "interleaved",
         "batch_size": 16,

@@ -38,7 +38,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_dtsinfer.common.adaptation import run_posterior_episodes
 from sb3_dtsinfer.common.buffers import MultiTaskReplayBuffer, TaskBatch
-from sb3_dtsinfer.common.checks import check_finite, check_non_negative
+from sb3_dtsinfer.common.checks import check_finite, check_non_negative, check_positive
 from sb3_dtsinfer.common.env_utils import (
     as_vec_env,
     check_flat_box,
@@ -49,6 +49,7 @@ from sb3_dtsinfer.common.env_utils import (
 from sb3_dtsinfer.common.posterior import CONTEXT_UPDATES, TaskPosterior
 from sb3_dtsinfer.common.schedule import MetaTaskCallback, TaskSchedule
 from sb3_dtsinfer.common.task_encoder import LatentGaussian, context_rows
+from sb3_dtsinfer.common.updates import clip_gradients
 from sb3_dtsinfer.envs.base import Task, canonical_task
 
 #: What ``learn()`` runs without an argument: the paper's budget.
@@ -105,6 +106,12 @@ def check_precision(precision: str) -> None:
     """``ValueError`` unless ``precision`` is one of :data:`PRECISIONS`."""
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+
+
+def check_max_grad_norm(max_grad_norm: float | None) -> None:
+    """``ValueError`` unless ``max_grad_norm`` is ``None`` or a finite number ``> 0``."""
+    if max_grad_norm is not None:
+        check_positive("max_grad_norm", max_grad_norm)
 
 
 def in_train_precision(train: Callable[..., None]) -> Callable[..., None]:
@@ -167,6 +174,7 @@ class MetaRLAlgorithm:
     :param require_tasks: ``ValueError`` unless the env has the task API
     :param replay_buffer_class: must be ``None`` or :class:`MultiTaskReplayBuffer`
     :param precision: arithmetic of the gradient steps (:data:`PRECISIONS`)
+    :param max_grad_norm: clip the joint gradient norm of each optimizer step to this (``None``: no clipping)
     :param _init_setup_model: build the networks now
     :param algorithm_kwargs: the SB3 algorithm's own arguments
     """
@@ -185,6 +193,8 @@ class MetaRLAlgorithm:
     batch_size_per_task: bool = False
     #: class default for models saved before the option existed (``load`` sets the saved value)
     test_context_update: str | None = None
+    #: class default for models saved before the option existed
+    max_grad_norm: float | None = None
 
     def __init__(
         self,
@@ -202,11 +212,13 @@ class MetaRLAlgorithm:
         test_context_update: str | None = None,
         replay_buffer_class: type | None = None,
         precision: str = "float32",
+        max_grad_norm: float | None = None,
         _init_setup_model: bool = True,
         **algorithm_kwargs: Any,
     ) -> None:
         policy, env = policy_and_env(policy, env, self.policy_aliases)
         check_precision(precision)
+        check_max_grad_norm(max_grad_norm)
         name = type(self).__name__
         if replay_buffer_class not in (None, MultiTaskReplayBuffer):
             raise ValueError(f"{name} needs MultiTaskReplayBuffer (per-task buffers), got {replay_buffer_class}")
@@ -236,6 +248,7 @@ class MetaRLAlgorithm:
         self.context_sampling = context_sampling
         self.inner_loop = inner_loop
         self.precision = precision
+        self.max_grad_norm = None if max_grad_norm is None else float(max_grad_norm)
         self.episode_length = episode_length_of(self.env) or DEFAULT_EPISODE_LENGTH
         self.context_capacity = int(context_capacity or self.episodes_per_task * self.episode_length)
         #: training tasks (``None``: a single-task env without the task API)
@@ -266,6 +279,7 @@ class MetaRLAlgorithm:
         if not callable(self.learning_rate):  # type: ignore[attr-defined]
             check_non_negative("learning_rate", self.learning_rate)  # type: ignore[attr-defined] (0: the Zoo's enjoy)
         check_precision(self.precision)
+        check_max_grad_norm(self.max_grad_norm)
 
     def train_precision(self) -> AbstractContextManager:
         """The context of the gradient steps: nothing in float32, bfloat16 autocast with ``precision="bf16"``."""
@@ -729,11 +743,14 @@ class MetaRLAlgorithm:
         return [self.actor.optimizer, *(module.optimizer for module in self._critic_side_modules())]  # type: ignore
 
     def step_critic_side(self, loss: th.Tensor) -> None:
-        """One optimizer step of every critic-side module (:meth:`_critic_side_modules`) on ``loss``."""
-        optimizers = [module.optimizer for module in self._critic_side_modules()]
+        """One optimizer step of every critic-side module (:meth:`_critic_side_modules`) on ``loss``, their joint
+        gradient norm clipped to ``max_grad_norm`` when it is set."""
+        modules = self._critic_side_modules()
+        optimizers = [module.optimizer for module in modules]
         for optimizer in optimizers:
             optimizer.zero_grad()
         loss.backward()
+        clip_gradients((parameter for module in modules for parameter in module.parameters()), self.max_grad_norm)
         for optimizer in optimizers:
             optimizer.step()
 

@@ -4,6 +4,8 @@
   only. An actor loss runs through the critic; ``loss.backward()`` also computes the critic's weight gradients,
   which the next critic step then zeroes unused. Asking autograd for the actor's gradients alone skips those
   products (the actor's parameters get the same gradients).
+- :func:`clip_gradients`: ``torch.nn.utils.clip_grad_norm_`` when a ``max_grad_norm`` is set (SB3's DQN and PPO
+  option), nothing otherwise.
 - :func:`fused_polyak_update`: SB3's Polyak update (``target = (1 - tau) target + tau source``, the same two operations)
   as two fused ``torch._foreach`` calls over all tensors instead of two calls per tensor.
 """
@@ -15,17 +17,30 @@ from collections.abc import Iterable
 import torch as th
 
 
-def step_on_own_gradient(optimizer: th.optim.Optimizer, loss: th.Tensor) -> None:
+def clip_gradients(parameters: Iterable[th.Tensor], max_grad_norm: float | None) -> None:
+    """Scale the gradients of ``parameters`` so that their joint L2 norm is at most ``max_grad_norm`` (``None``:
+    leave them as they are).
+
+    :param parameters: the parameters whose ``.grad`` is clipped, together
+    :param max_grad_norm: the largest joint gradient norm, or ``None``
+    """
+    if max_grad_norm is not None:
+        th.nn.utils.clip_grad_norm_(list(parameters), max_grad_norm)
+
+
+def step_on_own_gradient(optimizer: th.optim.Optimizer, loss: th.Tensor, max_grad_norm: float | None = None) -> None:
     """``optimizer.zero_grad(); loss.backward(); optimizer.step()`` with gradients computed for the optimizer's
     parameters only (nothing is accumulated into any other tensor's ``.grad``).
 
     :param optimizer: the optimizer to step
     :param loss: a scalar loss that depends on every trainable parameter of ``optimizer``
+    :param max_grad_norm: clip the joint norm of those gradients to this before the step (``None``: no clipping)
     """
     parameters = [p for group in optimizer.param_groups for p in group["params"] if p.requires_grad]
     gradients = th.autograd.grad(loss, parameters)
     for parameter, gradient in zip(parameters, gradients, strict=True):
         parameter.grad = gradient
+    clip_gradients(parameters, max_grad_norm)
     optimizer.step()
 
 

@@ -109,6 +109,9 @@ class DTSInfer(MetaRLAlgorithm, TD3):
     :param precision: arithmetic of the gradient steps: ``"float32"`` (default), or ``"bf16"``: bfloat16 autocast
         (matrix products in bfloat16 on CPUs with AVX-512 BF16 / AMX and on GPUs; parameters, optimizer states, losses
         and the posteriors' algebra stay float32). ``benchmarks/update_speed.py`` measures its speed
+    :param max_grad_norm: clip the joint L2 norm of the gradients of each optimizer step (the critic side: critics
+        and encoders together; the actor) to this before the step, as SB3's DQN and PPO (``None``, default: no
+        clipping, as the reference)
     :param episodes_per_task: episodes of one task's inner training before moving to another task. With 2 (default)
         and ``context_update="episode"`` each visit acts once on a prior sample and once on the posterior of the
         first episode, PEARL's protocol
@@ -164,6 +167,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
         context_sampling: str = "visit",
         inner_loop: str = "multitask",
         precision: str = "float32",
+        max_grad_norm: float | None = None,
         episodes_per_task: int = 2,
         meta_tau: float = 0.5,
         meta_tasks_per_blend: int = 1,
@@ -201,6 +205,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
             context_sampling=context_sampling,
             inner_loop=inner_loop,
             precision=precision,
+            max_grad_norm=max_grad_norm,
             replay_buffer_class=replay_buffer_class,
             _init_setup_model=_init_setup_model,
             learning_rate=learning_rate,
@@ -328,7 +333,7 @@ class DTSInfer(MetaRLAlgorithm, TD3):
                 actor_loss = -self.critic.q1_forward(actor_input, policy_actions).mean()
                 if self.action_l2 > 0:
                     actor_loss = actor_loss + self.action_l2 * policy_actions.square().mean()
-                step_on_own_gradient(self.actor.optimizer, actor_loss)  # no critic weight gradients
+                step_on_own_gradient(self.actor.optimizer, actor_loss, self.max_grad_norm)  # no critic weight gradients
                 sums["actor_loss"] += actor_loss.detach()
                 n_actor_updates += 1
                 fused_polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)

@@ -180,6 +180,9 @@ class PEARL(MetaRLAlgorithm, SAC):
         between episodes, as in training; ``"step"``: after every transition (see :class:`~sb3_dtsinfer.DTSInfer`)
     :param precision: arithmetic of the gradient steps: ``"float32"`` (default) or ``"bf16"`` (bfloat16 autocast,
         see :class:`~sb3_dtsinfer.DTSInfer`)
+    :param max_grad_norm: clip the joint L2 norm of the gradients of each optimizer step (the critic side: critics
+        and encoders together; the actor) to this before the step, as SB3's DQN and PPO (``None``, default: no
+        clipping, as the reference)
     :param schedule: the collection and training schedule (:data:`SCHEDULES`)
     :param initial_episodes: reference schedule: episodes per training task before training (default: the env
         family's ``initial_steps``, :data:`REFERENCE_SCHEDULES`, in episodes)
@@ -230,6 +233,7 @@ class PEARL(MetaRLAlgorithm, SAC):
         context_sampling: str = "uniform",
         test_context_update: str | None = None,
         precision: str = "float32",
+        max_grad_norm: float | None = None,
         schedule: str = "reference",
         initial_episodes: int | None = None,
         prior_episodes: int | None = None,
@@ -294,6 +298,7 @@ class PEARL(MetaRLAlgorithm, SAC):
             require_tasks=True,
             context_sampling=context_sampling,
             precision=precision,
+            max_grad_norm=max_grad_norm,
             _init_setup_model=False,
             learning_rate=learning_rate,
             buffer_size=buffer_size,
@@ -430,7 +435,7 @@ class PEARL(MetaRLAlgorithm, SAC):
             self.step_critic_side(critic_loss + self.kl_weight * task_kl)  # the information bottleneck
             actor_loss = self.actor_loss(detached, actions, log_prob, ent_coef)
             # the actor sees a detached z: no gradient reaches the encoder (nor, here, the critics' weights)
-            step_on_own_gradient(self.actor.optimizer, actor_loss)
+            step_on_own_gradient(self.actor.optimizer, actor_loss, self.max_grad_norm)
             if gradient_step % self.target_update_interval == 0:
                 fused_polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
                 polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)

@@ -11,7 +11,7 @@ import pytest
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
-from sb3_dtsinfer import DTSInfer, MetaEvalCallback, evaluate_adaptation
+from sb3_dtsinfer import PEARL, DTSInfer, MetaEvalCallback, evaluate_adaptation
 from sb3_dtsinfer.common.env_utils import as_vec_env
 from sb3_dtsinfer.common.task_encoder import context_rows
 
@@ -277,3 +277,34 @@ def test_bf16_precision_autocasts_the_products_and_keeps_float32_where_it_matter
     assert DTSInfer.load(tmp_path / "bf16").precision == "bf16"
     with pytest.raises(ValueError, match="precision must be one of"):
         DTSInfer.load(tmp_path / "bf16", precision="half")
+
+
+def joint_gradient_norm(modules: list[th.nn.Module]) -> float:
+    """The L2 norm of the gradients of every parameter of ``modules`` together."""
+    gradients = [p.grad.flatten() for module in modules for p in module.parameters() if p.grad is not None]
+    return float(th.cat(gradients).norm())
+
+
+@pytest.mark.parametrize("algo", [DTSInfer, PEARL])
+def test_max_grad_norm_clips_each_step_and_survives_save_load(
+    algo, tiny_kwargs, tiny_pearl_kwargs, tmp_path: Path
+) -> None:
+    """The critic side (critics and encoders) and the actor step on gradients of joint norm at most
+    ``max_grad_norm``; without it the same steps' norms are larger; bad values are refused."""
+    make_kwargs = tiny_kwargs if algo is DTSInfer else tiny_pearl_kwargs
+    norms = {}
+    for max_grad_norm in (None, 1e-3):
+        model = algo(POINT, **make_kwargs(learning_starts=100, max_grad_norm=max_grad_norm))
+        model.learn(300)
+        model.train(2, model.batch_size)
+        norms[max_grad_norm] = (
+            joint_gradient_norm(model._critic_side_modules()),
+            joint_gradient_norm([model.actor]),
+        )
+    assert all(norm <= 1e-3 * (1 + 1e-4) for norm in norms[1e-3])
+    assert all(norm > 1e-2 for norm in norms[None])
+    model.save(tmp_path / "clipped")
+    assert algo.load(tmp_path / "clipped").max_grad_norm == 1e-3
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="max_grad_norm"):
+            algo(POINT, **make_kwargs(max_grad_norm=bad))

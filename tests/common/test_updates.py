@@ -18,8 +18,9 @@ from sb3_dtsinfer.common.updates import fused_polyak_update, step_on_own_gradien
 POINT = "MultiTaskPointNav-v0"
 
 
-def backward_step(optimizer: th.optim.Optimizer, loss: th.Tensor) -> None:
-    """The plain step that :func:`step_on_own_gradient` replaces."""
+def backward_step(optimizer: th.optim.Optimizer, loss: th.Tensor, max_grad_norm: float | None = None) -> None:
+    """The plain step that :func:`step_on_own_gradient` replaces (the models under test do not clip)."""
+    assert max_grad_norm is None
     optimizer.zero_grad()
     loss.backward()
     optimizer.step()
@@ -62,6 +63,18 @@ def test_step_on_own_gradient_steps_its_parameters_only() -> None:
     for parameter, reference, start in zip(*(network.parameters() for network in networks), strict=True):
         assert th.allclose(parameter, reference, atol=1e-7) and not th.allclose(parameter, start)
     assert all(parameter.grad is None for parameter in critic.parameters()), "no gradient for the critic"
+
+
+@pytest.mark.parametrize(("max_grad_norm", "expected_norm"), [(None, 50.0), (100.0, 50.0), (2.0, 2.0)])
+def test_step_on_own_gradient_clips_the_joint_gradient_norm(max_grad_norm: float | None, expected_norm: float) -> None:
+    """With plain SGD at learning rate 1 the step is minus the (clipped) gradient: ``loss = 10 * sum(w * x)`` over
+    two tensors has the gradient ``10 * x``, of joint norm 50 for ``x = (3, 4)`` split over them."""
+    weights = [nn.Parameter(th.zeros(1)), nn.Parameter(th.zeros(1))]
+    inputs = th.tensor([3.0, 4.0])
+    loss = 10.0 * (weights[0] * inputs[0] + weights[1] * inputs[1]).sum()
+    step_on_own_gradient(th.optim.SGD(weights, lr=1.0), loss, max_grad_norm)
+    step = -th.cat([weight.detach() for weight in weights])
+    assert th.allclose(step, inputs / 5.0 * expected_norm)
 
 
 @pytest.mark.parametrize("algo", [DTSInfer, PEARL])
