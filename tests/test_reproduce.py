@@ -35,6 +35,7 @@ from sb3_dtsinfer.reproduce import (
     write_report,
 )
 from sb3_dtsinfer.reproduce.locks import LOCK, claim_run, lock_holder
+from sb3_dtsinfer.reproduce.report import exploration_sentence
 
 SMOKE = ["--experiment", "navigation", "--budget", "smoke", "--seeds", "1", "--algos", "dtsinfer", "td3"]
 
@@ -438,3 +439,8 @@ def test_ray_that_starts_no_worker_fails_with_a_clear_error(monkeypatch) -> None
             _check_ray_starts_workers(ray, timeout_s=5)
     finally:
         ray.shutdown()
+
+
+def test_exploration_sentence_names_how_many_episodes_only_explore() -> None:
+    assert exploration_sentence(0) == "every episode is reported, none only explores"
+    assert exploration_sentence(2) == "the first 2 only explore"

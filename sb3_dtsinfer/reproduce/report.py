@@ -364,6 +364,13 @@ def write_plots(results: Sequence[RunResult], out: Path) -> list[Path]:
     return paths
 
 
+def exploration_sentence(exploration_episodes: int) -> str:
+    """How many of the protocol's episodes only explore, in words."""
+    if exploration_episodes == 0:
+        return "every episode is reported, none only explores"
+    return f"the first {exploration_episodes} only explore"
+
+
 def write_report(results: Sequence[RunResult], experiments: Sequence[str], out: Path) -> Path:
     """``out/report.md``: one section per experiment (budget in its heading), the plots, the run list.
 
@@ -380,7 +387,7 @@ def write_report(results: Sequence[RunResult], experiments: Sequence[str], out: 
         "",
         f"Evaluation protocol: {N_EPISODES} episodes on each held-out (meta-test) task, one after another from the "
         "prior; DTSInfer re-infers its posterior after every step (its default `test_context_update`), PEARL "
-        f"after each episode (the reference's); the first {EXPLORATION_EPISODES} only explore "
+        f"after each episode (the reference's); {exploration_sentence(EXPLORATION_EPISODES)} "
         "(`exploration_episodes`; PEARL's reference explores 2 and reports the next one). The paper's Tables I "
         "and II report training-task returns; each table here is given on held-out tasks and, where it has a "
         "paper counterpart or a navigation curve, on as many training tasks with the same protocol. PEARL runs "
