@@ -41,7 +41,7 @@ Z_S_MODES = ("encoder", "prior", "clean")
 
 
 class CleanObservationRecorder(gym.ObservationWrapper):
-    """Keeps the last clean observation (and every one of the episode) before a noise wrapper corrupts it."""
+    """Keeps the last clean observation, before a noise wrapper corrupts it."""
 
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
