@@ -1,22 +1,29 @@
 """Per-task returns of a saved DTSInfer (or PEARL) model over repeated evaluations, with sampled and mean posteriors.
 
 Usage: ``python benchmarks/per_task_returns.py MODEL.zip --env ENV_ID [--algo dtsinfer|pearl] [--split test|train]
-[--n-repeats 10] [--n-episodes 3] [--out benchmarks/results/per_task_returns.json]``
+[--n-repeats 10] [--n-episodes 3] [--test-context-update step|episode] [--exploration-episodes 0]
+[--out benchmarks/results/per_task_returns.json]``
 
 The reproduce report averages the returns over tasks; when its repeated evaluations disagree (Cheetah-FwdBack:
 held-out episode 3 of 663.6, 1293.7 and 1282.3 in three evaluations of one model) this tells where the spread comes
 from. For each posterior mode (``sampled``: PEARL's posterior sampling, one ``eps`` per episode, as the report;
 ``mean``: acting on the posterior mean), ``--n-repeats`` evaluations of ``--n-episodes`` episodes from the prior on
-every task of the split (deterministic actions, torch seed 0): the returns as ``repeat x task x episode``, the final
-posterior means as ``repeat x task x z_c``, and per task the share of repeats whose last episode scores below half
-the task's best last-episode return (``failure_share``). Results are merged into ``--out`` under
-``<env>/<model file stem>``.
+every task of the split (deterministic actions, torch and env seed 0): the returns as ``repeat x task x episode``,
+the final posterior means as ``repeat x task x z_c``, per task the share of repeats whose last episode scores below half
+the task's best last-episode return (``failure_share``), and how the posterior moves within episode 1
+(``episode1_posterior``: its mean and standard deviation in every ``z_c`` coordinate at the start and after the
+steps in ``TRACE_STEPS``, ``repeat x task x step x z_c``; flat where the posterior is not updated within the episode).
+``--test-context-update`` (default: the model's) and ``--exploration-episodes`` (PEARL's protocol: 2) choose the
+meta-test protocol. Results are merged into ``--out`` under
+``<env>/<model file stem>/<split>-tasks,<update>-update,<n>-exploration``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import gymnasium as gym
@@ -24,10 +31,58 @@ import numpy as np
 import torch as th
 
 from sb3_dtsinfer import evaluate_adaptation
+from sb3_dtsinfer.common.base_class import MetaRLAlgorithm
 from sb3_dtsinfer.common.evaluation import AdaptationResult
 from sb3_dtsinfer.registry import ALGORITHMS
 
 POSTERIOR_MODES = {"sampled": True, "mean": False}
+TRACE_STEPS = (0, 1, 2, 5, 10, 20, 50, 100, 150, 199)  # 0: the prior, before the first step
+
+
+@contextmanager
+def episode1_posteriors(model: MetaRLAlgorithm) -> Iterator[list[list[np.ndarray]]]:
+    """Record the posterior of the first env over episode 1 of every task run inside (one env: tasks one by one).
+
+    :param model: the evaluated model; its ``reset_task_inference``, ``start_episodes`` and ``refresh_acting_latent``
+        are wrapped inside and restored after
+    :return: per task run, one ``(2, z_c_dim)`` array (mean, standard deviation) per acting-latent refresh of its
+        episode 1 (the first at the prior, then one after every step)
+    """
+    runs: list[list[np.ndarray]] = []
+    episode = [0]
+    reset, start, refresh = model.reset_task_inference, model.start_episodes, model.refresh_acting_latent
+
+    def new_task(*args: object, **kwargs: object) -> None:
+        reset(*args, **kwargs)
+        runs.append([])
+        episode[0] = 0
+
+    def new_episode(*args: object, **kwargs: object) -> None:
+        start(*args, **kwargs)
+        episode[0] += 1
+
+    def recorded_refresh() -> None:
+        refresh()
+        if episode[0] == 1:
+            mean, variance = model.task_posterior.distribution()
+            runs[-1].append(np.stack([mean[0].cpu().numpy(), variance[0].sqrt().cpu().numpy()]))
+
+    model.reset_task_inference, model.start_episodes, model.refresh_acting_latent = (
+        new_task,
+        new_episode,
+        recorded_refresh,
+    )
+    try:
+        yield runs
+    finally:
+        del model.reset_task_inference, model.start_episodes, model.refresh_acting_latent
+
+
+def traced_steps(runs: list[list[np.ndarray]], n_repeats: int, n_tasks: int) -> dict[str, object]:
+    """The recorded posteriors at :data:`TRACE_STEPS` as ``repeat x task x step x z_c`` means and deviations."""
+    steps = [step for step in TRACE_STEPS if all(step < len(run) for run in runs)]
+    picked = np.array([[run[step] for step in steps] for run in runs]).reshape(n_repeats, n_tasks, len(steps), 2, -1)
+    return {"steps": steps, "mean": picked[:, :, :, 0].round(3).tolist(), "std": picked[:, :, :, 1].round(3).tolist()}
 
 
 def failure_share(all_returns: np.ndarray) -> list[float]:
@@ -61,22 +116,40 @@ def main() -> None:
     parser.add_argument("--split", default="test", choices=["test", "train"])
     parser.add_argument("--n-repeats", type=int, default=10)
     parser.add_argument("--n-episodes", type=int, default=3)
+    parser.add_argument("--test-context-update", choices=["step", "episode"])
+    parser.add_argument("--exploration-episodes", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/per_task_returns.json"))
     args = parser.parse_args()
     th.set_num_threads(1)
     model = ALGORITHMS[args.algo].load(args.model, device="cpu")
+    if args.test_context_update is not None:
+        model.test_context_update = args.test_context_update
     env = gym.make(args.env)
     tasks = getattr(env.unwrapped, f"{args.split}_tasks")
     record: dict[str, object] = {"steps": model.num_timesteps, "split": args.split, "tasks": [dict(t) for t in tasks]}
     for mode, sample_latent in POSTERIOR_MODES.items():
-        th.manual_seed(0)
-        result = evaluate_adaptation(
-            model, env, args.n_episodes, tasks=tasks, n_repeats=args.n_repeats, sample_latent=sample_latent
+        th.manual_seed(0)  # posterior samples
+        env.reset(seed=0)  # the env's initial states
+        with episode1_posteriors(model) as runs:
+            result = evaluate_adaptation(
+                model,
+                env,
+                args.n_episodes,
+                tasks=tasks,
+                n_repeats=args.n_repeats,
+                sample_latent=sample_latent,
+                exploration_episodes=args.exploration_episodes,
+            )
+        record[mode] = {**summarise(result), "episode1_posterior": traced_steps(runs, args.n_repeats, len(tasks))}
+        print(
+            mode,
+            json.dumps(
+                {k: v for k, v in record[mode].items() if k not in ("returns", "posterior_means", "episode1_posterior")}
+            ),
         )
-        record[mode] = summarise(result)
-        print(mode, json.dumps({k: v for k, v in record[mode].items() if k not in ("returns", "posterior_means")}))
     results = json.loads(args.out.read_text()) if args.out.exists() else {}
-    results[f"{args.env}/{args.model.stem}"] = record
+    protocol = f"{args.split}-tasks,{model.adaptation_context_update}-update,{args.exploration_episodes}-exploration"
+    results[f"{args.env}/{args.model.stem}/{protocol}"] = record
     args.out.write_text(json.dumps(results, indent=1, default=float))
 
 

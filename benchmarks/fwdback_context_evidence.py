@@ -1,0 +1,110 @@
+"""How much evidence of its direction one episode's context gives a saved Cheetah-FwdBack model's task encoder.
+
+Usage: ``python benchmarks/fwdback_context_evidence.py MODEL.zip [--algo dtsinfer|pearl] [--n-repeats 8]
+[--out benchmarks/results/fwdback_context_evidence.json]``
+
+``--n-repeats`` times per direction, 3 adaptation episodes from the prior as the report runs them (deterministic
+actions, posterior mean, the model's meta-test update; torch and env seed 0). For each, episode 1's transitions are
+encoded again into a fresh posterior twice: as collected, and with the reward of the other direction. On this family
+the reward is ``d * v_x - 0.05 * sum(a**2)``, so the other direction's is ``-r - 2 * 0.05 * sum(a**2)``, exactly:
+the same motion, only the reward says the other task. Recorded per run: the episode returns, episode 1's mean and
+largest absolute ``v_x``, and both posteriors (mean and standard deviation of every ``z_c`` coordinate). An encoder
+that reads the task from the reward flips its posterior with the relabelling; one that reads only the motion does
+not; a context of little motion leaves either near the prior.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+from sb3_dtsinfer import evaluate_adaptation
+from sb3_dtsinfer.common.base_class import MetaRLAlgorithm
+from sb3_dtsinfer.envs.cheetah import CHEETAH_CTRL_COST
+from sb3_dtsinfer.registry import ALGORITHMS
+
+ENV_ID = "MultiTaskCheetahFwdBack-v0"
+EPISODE_LENGTH = 200
+
+Transition = tuple[np.ndarray, np.ndarray, float, np.ndarray]
+
+
+def collected_transitions(model: MetaRLAlgorithm) -> list[Transition]:
+    """Wrap ``model.observe_context`` so that every transition of the first env is also kept (in the returned list)."""
+    kept: list[Transition] = []
+    observe = model.observe_context
+
+    def observe_and_keep(
+        obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, next_obs: np.ndarray, env_indices: object = None
+    ) -> None:
+        kept.append((np.array(obs[0]), np.array(actions[0]), float(np.asarray(rewards)[0]), np.array(next_obs[0])))
+        observe(obs, actions, rewards, next_obs, env_indices)
+
+    model.observe_context = observe_and_keep
+    return kept
+
+
+def context_posterior(model: MetaRLAlgorithm, transitions: list[Transition]) -> dict[str, list[float]]:
+    """Mean and standard deviation of the posterior of a fresh single-env task inference over ``transitions``."""
+    model.reset_task_inference(1)
+    for obs, action, reward, next_obs in transitions:  # one row per env: one transition at a time
+        type(model).observe_context(model, obs[None], action[None], np.array([reward]), next_obs[None])
+    mean, variance = model.task_posterior.distribution()
+    return {"mean": mean[0].numpy().round(3).tolist(), "std": variance[0].sqrt().numpy().round(3).tolist()}
+
+
+def other_direction(transitions: list[Transition]) -> tuple[list[Transition], np.ndarray]:
+    """The transitions with the other direction's reward, and ``d * v_x`` of each (``r + ctrl cost``)."""
+    ctrl = np.array([CHEETAH_CTRL_COST * float(np.sum(np.square(action))) for _, action, _, _ in transitions])
+    rewards = np.array([reward for _, _, reward, _ in transitions])
+    relabelled = [(o, a, -r - 2 * c, n) for (o, a, r, n), c in zip(transitions, ctrl, strict=True)]
+    return relabelled, rewards + ctrl
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("model", type=Path)
+    parser.add_argument("--algo", default="dtsinfer", choices=["dtsinfer", "pearl"])
+    parser.add_argument("--n-repeats", type=int, default=8)
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/fwdback_context_evidence.json"))
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    model = ALGORITHMS[args.algo].load(args.model, device="cpu")
+    env = gym.make(ENV_ID)
+    kept = collected_transitions(model)
+    th.manual_seed(0)
+    env.reset(seed=0)
+    runs = []
+    for _ in range(args.n_repeats):
+        for task in env.unwrapped.test_tasks:
+            kept.clear()
+            result = evaluate_adaptation(model, env, 3, tasks=[task], sample_latent=False)
+            episode1 = kept[:EPISODE_LENGTH]
+            relabelled, directed_velocity = other_direction(episode1)
+            velocity = directed_velocity * task["direction"]
+            with model.separate_task_inference():
+                run = {
+                    "direction": task["direction"],
+                    "returns": result.returns[0].round(1).tolist(),
+                    "episode1_mean_velocity": round(float(velocity.mean()), 3),
+                    "episode1_max_abs_velocity": round(float(np.abs(velocity).max()), 3),
+                    "posterior_as_collected": context_posterior(model, episode1),
+                    "posterior_other_direction_reward": context_posterior(model, relabelled),
+                }
+            runs.append(run)
+            print(json.dumps(run))
+    results = json.loads(args.out.read_text()) if args.out.exists() else {}
+    results[f"{args.model.stem}/{model.adaptation_context_update}-update"] = {
+        "steps": model.num_timesteps,
+        "runs": runs,
+    }
+    args.out.write_text(json.dumps(results, indent=1))
+
+
+if __name__ == "__main__":
+    main()
