@@ -12,7 +12,8 @@ every task of the split (deterministic actions, torch and env seed 0): the retur
 the final posterior means as ``repeat x task x z_c``, per task the share of repeats whose last episode scores below half
 the task's best last-episode return (``failure_share``), and how the posterior moves within episode 1
 (``episode1_posterior``: its mean and standard deviation in every ``z_c`` coordinate at the start and after the
-steps in ``TRACE_STEPS``, ``repeat x task x step x z_c``; flat where the posterior is not updated within the episode).
+steps in ``TRACE_STEPS``, ``repeat x task x step x z_c``; flat with between-episode updates, only the start
+where episode 1 explores).
 ``--test-context-update`` (default: the model's) and ``--exploration-episodes`` (PEARL's protocol: 2) choose the
 meta-test protocol. Results are merged into ``--out`` under
 ``<env>/<model file stem>/<split>-tasks,<update>-update,<n>-exploration``.
