@@ -20,10 +20,11 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import rl_zoo3.utils
 import torch as th
 
 from sb3_dtsinfer import evaluate_adaptation
-from sb3_dtsinfer.registry import ALGORITHMS
+from sb3_dtsinfer.zoo import register_with_zoo
 
 ENV_ID = "MultiTaskAntGoal-v0"
 N_EPISODES = 3
@@ -74,12 +75,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/ant_goal_paths.json"))
     args = parser.parse_args()
     th.set_num_threads(1)
-    if args.algo == "td3":
-        from stable_baselines3 import TD3
-
-        model = TD3.load(args.model, device="cpu")
-    else:
-        model = ALGORITHMS[args.algo].load(args.model, device="cpu")
+    register_with_zoo()  # the Zoo's table: SB3's algorithms and this package's
+    model = rl_zoo3.utils.ALGOS[args.algo].load(args.model, device="cpu")
     env = TorsoRecorder(gym.make(ENV_ID, oracle=args.oracle))
     tasks = env.unwrapped.test_tasks[: args.n_tasks]
     th.manual_seed(0)
