@@ -171,7 +171,9 @@ class MetaEvalCallback(BaseCallback):
     :param eval_env: an env, a VecEnv or an env id with the task API (``test_tasks``)
     :param env_wrapper: with an env id: the dotted name of a wrapper class to put around it (for RL^2:
         ``sb3_dtsinfer.envs.RL2Wrapper``, as the Zoo's ``env_wrapper``)
-    :param eval_freq: evaluate every this many calls (env steps per sub-env); ``<= 0``: never
+    :param eval_freq: evaluate every this many calls (env steps per sub-env); ``<= 0``: never. The schedule
+        follows the model's step count, not the calls of this ``learn``: a run resumed from a checkpoint
+        (``reset_num_timesteps=False``) evaluates at the steps where the uninterrupted run would have
     :param n_episodes: adaptation episodes per task
     :param n_tasks: the first ``n_tasks`` test tasks (``None``: all)
     :param deterministic: deterministic actions
@@ -225,19 +227,28 @@ class MetaEvalCallback(BaseCallback):
         self.best_model_save_path = best_model_save_path
         self.log_path = log_path
         self.best_final_return = -np.inf
+        self.next_evaluation_step = 0
         self.evaluations_timesteps: list[int] = []
         self.evaluations_results: list[np.ndarray] = []
 
     def _init_callback(self) -> None:
+        if self.eval_freq > 0:
+            self.next_evaluation_step = self._evaluation_step_after(self.model.num_timesteps)
         if self.seed is None:
             self.seed = self.model.seed
         for folder in (self.best_model_save_path, self.log_path):
             if folder is not None:
                 os.makedirs(folder, exist_ok=True)
 
+    def _evaluation_step_after(self, steps: int) -> int:
+        """The first multiple of the evaluation period (``eval_freq`` steps of every sub-env) above ``steps``."""
+        period = self.eval_freq * self.training_env.num_envs
+        return (steps // period + 1) * period
+
     def _on_step(self) -> bool:
-        if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+        if self.eval_freq > 0 and self.num_timesteps >= self.next_evaluation_step:
             self.evaluate()
+            self.next_evaluation_step = self._evaluation_step_after(self.num_timesteps)
         return True
 
     def evaluate(self) -> AdaptationResult:

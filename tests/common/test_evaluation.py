@@ -107,6 +107,14 @@ def test_meta_eval_callback_logs_saves_best_and_writes_evaluations(tiny_kwargs, 
         MetaEvalCallback(POINT, n_episodes=0)
 
 
+def test_meta_eval_callback_keeps_its_schedule_when_training_resumes(tiny_kwargs) -> None:
+    model = DTSInfer(POINT, **tiny_kwargs())
+    model.learn(250)
+    callback = MetaEvalCallback(POINT, eval_freq=200, n_episodes=1, n_tasks=2, verbose=0)
+    model.learn(300, callback=callback, reset_num_timesteps=False)
+    assert callback.evaluations_timesteps == [400]
+
+
 def test_meta_eval_callback_makes_an_env_id_with_its_kwargs() -> None:
     assert MetaEvalCallback(POINT, env_kwargs={"oracle": True}).eval_env.observation_space.shape == (4,)
     assert MetaEvalCallback(POINT).eval_env.observation_space.shape == (2,)
