@@ -315,7 +315,8 @@ def test_an_interrupted_run_is_not_recorded(tmp_path, monkeypatch) -> None:
 
 def test_an_interrupted_run_resumes_from_its_latest_checkpoint(tmp_path, monkeypatch) -> None:
     """Interrupted at 900 of 1200 steps with a checkpoint every 600: the rerun trains 600 more from the checkpoint
-    (model and replay buffer, the step count carried on) and keeps the evaluations up to it."""
+    (model and replay buffer, the step count carried on), keeps the evaluations up to it and evaluates after it at
+    the steps of the uninterrupted run."""
     from sb3_dtsinfer import DTSInfer
     from sb3_dtsinfer.reproduce.execute import execute_run
 
@@ -336,7 +337,7 @@ def test_an_interrupted_run_resumes_from_its_latest_checkpoint(tmp_path, monkeyp
     ]
     monkeypatch.setattr(DTSInfer, "learn", learn)
     result = execute_run(spec, str(folder))
-    assert result.steps == 1200 and result.curve.timesteps == [240, 480, 840, 1080], "evaluations after 600 redone"
+    assert result.steps == 1200 and result.curve.timesteps == [240, 480, 720, 960, 1200], "evaluations after 600 redone"
     log = (folder / "train.log").read_text()
     assert "Loading pretrained agent" in log and "Loading replay buffer" in log
     record = json.loads((folder / "resume.json").read_text())
