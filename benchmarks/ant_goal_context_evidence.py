@@ -1,0 +1,121 @@
+"""Can a saved Ant-Goal model's task encoder read the goal from a context with goal-directed motion?
+
+Usage: ``python benchmarks/ant_goal_context_evidence.py MODEL.zip ORACLE.zip [--algo dtsinfer|pearl]
+[--n-train-tasks 30] [--out benchmarks/results/ant_goal_context_evidence.json]``
+
+``ORACLE.zip`` is a TD3 trained with ``oracle=True`` (it sees the goal and walks toward it). On the 10 held-out
+goals and the first ``--n-train-tasks`` training goals, one 200-step episode is collected twice per goal: by the
+model itself from its prior (deterministic actions, posterior mean, the model's meta-test update) and by the oracle
+(deterministic; the goal entries are cut from its observations, so the transitions are those the model would see).
+Each episode's transitions are encoded into a fresh posterior, and
+:func:`~sb3_dtsinfer.common.evaluation.task_readout_r2` measures how well the goals can be read back from the
+posterior means of each kind of context. Also recorded, as means over the goals: how far the torso moved, how much
+nearer (L1) the goal it ended, and the spread of the posterior means. An encoder that reads the goal from motion
+gives a high R^2 on the oracle's contexts even where the model's own contexts (little motion) give none: then the
+model's failure is one of exploration, not of inference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from fwdback_context_evidence import Transition, collected_transitions, context_posterior
+from stable_baselines3 import TD3
+
+from sb3_dtsinfer import evaluate_adaptation
+from sb3_dtsinfer.common.base_class import MetaRLAlgorithm
+from sb3_dtsinfer.common.evaluation import task_readout_r2
+from sb3_dtsinfer.registry import ALGORITHMS
+
+ENV_ID = "MultiTaskAntGoal-v0"
+
+
+def oracle_episode(oracle: TD3, env: gym.Env, task: dict) -> list[Transition]:
+    """One deterministic episode of the oracle on ``task``, with the goal entries cut from the observations."""
+    n_state_dims = env.observation_space.shape[0] - env.unwrapped.n_oracle_dims
+    obs, _ = env.reset(options={"task": task})
+    transitions: list[Transition] = []
+    done = False
+    while not done:
+        action, _ = oracle.predict(obs, deterministic=True)
+        next_obs, reward, terminated, truncated, _ = env.step(action)
+        transitions.append((obs[:n_state_dims], np.asarray(action), float(reward), next_obs[:n_state_dims]))
+        obs, done = next_obs, terminated or truncated
+    return transitions
+
+
+def own_episode(model: MetaRLAlgorithm, env: gym.Env, kept: list[Transition], task: dict) -> list[Transition]:
+    """One episode of ``model`` on ``task`` from its prior, as the report runs it (posterior mean)."""
+    kept.clear()
+    evaluate_adaptation(model, env, 1, tasks=[task], sample_latent=False)
+    return list(kept)
+
+
+def motion(transitions: list[Transition], goal: np.ndarray) -> dict[str, float]:
+    """Path length of the torso (``obs[:2]``) and how much nearer (L1) the goal it ended than it started."""
+    path = np.array([transitions[0][0][:2]] + [next_obs[:2] for _, _, _, next_obs in transitions])
+    start, end = np.abs(path[0] - goal).sum(), np.abs(path[-1] - goal).sum()
+    return {"path_length": float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()), "l1_gain": float(start - end)}
+
+
+def measure(
+    model: MetaRLAlgorithm, oracle: TD3, tasks: list[dict], kept: list[Transition]
+) -> dict[str, dict[str, float]]:
+    """R^2 of the goal read back from each kind of context, and the mean motion in it, over ``tasks``."""
+    env, oracle_env = gym.make(ENV_ID), gym.make(ENV_ID, oracle=True)
+    env.reset(seed=0)
+    oracle_env.reset(seed=0)
+    goals = np.array([env.unwrapped.task_to_array(task) for task in tasks])
+    collectors = {
+        "own": lambda task: own_episode(model, env, kept, task),
+        "oracle": lambda task: oracle_episode(oracle, oracle_env, task),
+    }
+    measured = {}
+    for name, collect in collectors.items():
+        episodes = [collect(task) for task in tasks]
+        with model.separate_task_inference():
+            means = np.array([context_posterior(model, episode)["mean"] for episode in episodes])
+        motions = [motion(episode, goal) for episode, goal in zip(episodes, goals, strict=True)]
+        measured[name] = {
+            "readout_r2": round(task_readout_r2(means, goals), 3),
+            "mean_path_length": round(float(np.mean([m["path_length"] for m in motions])), 3),
+            "mean_l1_gain": round(float(np.mean([m["l1_gain"] for m in motions])), 3),
+            "posterior_mean_spread": round(float(means.std(axis=0).mean()), 3),
+        }
+        print(name, len(tasks), "tasks:", measured[name])
+    return measured
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("model", type=Path)
+    parser.add_argument("oracle", type=Path)
+    parser.add_argument("--algo", default="dtsinfer", choices=["dtsinfer", "pearl"])
+    parser.add_argument("--n-train-tasks", type=int, default=30)
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/ant_goal_context_evidence.json"))
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    th.manual_seed(0)
+    model = ALGORITHMS[args.algo].load(args.model, device="cpu")
+    oracle = TD3.load(args.oracle, device="cpu")
+    kept = collected_transitions(model)
+    splits = gym.make(ENV_ID).unwrapped
+    results = json.loads(args.out.read_text()) if args.out.exists() else {}
+    results[args.model.stem] = {
+        "steps": model.num_timesteps,
+        "oracle": args.oracle.stem,
+        "oracle_steps": oracle.num_timesteps,
+        "held_out": measure(model, oracle, splits.test_tasks, kept),
+        "training": measure(model, oracle, splits.train_tasks[: args.n_train_tasks], kept),
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=1))
+
+
+if __name__ == "__main__":
+    main()
