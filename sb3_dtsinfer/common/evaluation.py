@@ -173,7 +173,7 @@ class MetaEvalCallback(BaseCallback):
         ``sb3_dtsinfer.envs.RL2Wrapper``, as the Zoo's ``env_wrapper``)
     :param eval_freq: evaluate every this many calls (env steps per sub-env); ``<= 0``: never. The schedule
         follows the model's step count, not the calls of this ``learn``: a run resumed from a checkpoint
-        (``reset_num_timesteps=False``) evaluates at the steps where the uninterrupted run would have
+        (``reset_num_timesteps=False``) evaluates at the steps where the uninterrupted run would have evaluated
     :param n_episodes: adaptation episodes per task
     :param n_tasks: the first ``n_tasks`` test tasks (``None``: all)
     :param deterministic: deterministic actions
