@@ -50,7 +50,6 @@ CONTEXT_ANT = 100
 GOALS_PER_WALK = 20
 TRAIN_WALKS = 200
 TEST_WALKS = 10
-ANT_STATE_DIMS = 29
 
 
 def random_action_contexts(goals: np.ndarray, rng: np.random.Generator) -> th.Tensor:
@@ -118,7 +117,8 @@ def ideal_observer_r2(contexts: th.Tensor, goals: th.Tensor) -> float:
     A reference for what the contexts hold, not a strict bound: it is a point fit (:func:`reward_fitted_goal`), which
     a posterior mean beats where a context leaves the goal ambiguous.
     """
-    n_state, n_action = ANT_STATE_DIMS, contexts.shape[-1] - 2 * ANT_STATE_DIMS - 1
+    n_state = gym.make(ANT).observation_space.shape[0]
+    n_action = contexts.shape[-1] - 2 * n_state - 1
     fitted = [
         reward_fitted_goal(
             [(row[:n_state], row[n_state : n_state + n_action], row[-n_state - 1], row[-n_state:]) for row in context]
@@ -185,7 +185,7 @@ def negative_log_likelihood(encoder: FactorEncoder, context: th.Tensor, goals: t
 def r_squared(encoder: FactorEncoder, context: th.Tensor, goals: th.Tensor) -> float:
     with th.no_grad():
         mean = encoder.posterior(context)[0]
-    return float(1 - ((goals - mean) ** 2).sum() / ((goals - goals.mean(0)) ** 2).sum())
+    return fit_r2(mean.numpy(), goals.numpy())
 
 
 def main() -> None:
