@@ -22,6 +22,7 @@ import copy
 import functools
 import io
 import pathlib
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import AbstractContextManager, contextmanager, nullcontext
 from typing import Any, TypeVar
@@ -106,6 +107,23 @@ def check_precision(precision: str) -> None:
     """``ValueError`` unless ``precision`` is one of :data:`PRECISIONS`."""
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+
+
+def cpu_multiplies_bf16_natively() -> bool:
+    """Whether oneDNN multiplies bfloat16 matrices on this CPU (AVX-512 BF16 or AMX). Without it torch falls back to a
+    reference kernel: 1.6-15 GFLOP/s against 25-80 in float32 on an AVX2-only AMD EPYC (``docs/throughput.md``)."""
+    return bool(th.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
+def warn_if_slow_precision(precision: str, device: th.device) -> None:
+    """``UserWarning`` for ``precision="bf16"`` on a CPU without native bfloat16 products."""
+    if precision == "bf16" and device.type == "cpu" and not cpu_multiplies_bf16_natively():
+        warnings.warn(
+            'precision="bf16" on a CPU without oneDNN bfloat16 support (AVX-512 BF16 or AMX): the bfloat16 products '
+            'fall back to a reference kernel, many times slower than float32; use precision="float32" here',
+            UserWarning,
+            stacklevel=2,
+        )
 
 
 def check_max_grad_norm(max_grad_norm: float | None) -> None:
@@ -279,6 +297,7 @@ class MetaRLAlgorithm:
         if not callable(self.learning_rate):  # type: ignore[attr-defined]
             check_non_negative("learning_rate", self.learning_rate)  # type: ignore[attr-defined] (0: the Zoo's enjoy)
         check_precision(self.precision)
+        warn_if_slow_precision(self.precision, self.device)
         check_max_grad_norm(self.max_grad_norm)
 
     def train_precision(self) -> AbstractContextManager:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import warnings
 from pathlib import Path
 
 import gymnasium as gym
@@ -12,6 +13,7 @@ import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_dtsinfer import PEARL, DTSInfer, MetaEvalCallback, evaluate_adaptation
+from sb3_dtsinfer.common import base_class
 from sb3_dtsinfer.common.env_utils import as_vec_env
 from sb3_dtsinfer.common.task_encoder import context_rows
 
@@ -277,6 +279,17 @@ def test_bf16_precision_autocasts_the_products_and_keeps_float32_where_it_matter
     assert DTSInfer.load(tmp_path / "bf16").precision == "bf16"
     with pytest.raises(ValueError, match="precision must be one of"):
         DTSInfer.load(tmp_path / "bf16", precision="half")
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_bf16_warns_on_a_cpu_without_native_bfloat16_products(tiny_kwargs, monkeypatch, native: bool) -> None:
+    monkeypatch.setattr(base_class, "cpu_multiplies_bf16_natively", lambda: native)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        DTSInfer(POINT, precision="float32", **tiny_kwargs())
+        DTSInfer(POINT, precision="bf16", **tiny_kwargs())
+    slow = [w for w in caught if "without oneDNN bfloat16 support" in str(w.message)]
+    assert len(slow) == (0 if native else 1), "only bf16, and only where the CPU lacks native bfloat16 products"
 
 
 def joint_gradient_norm(modules: list[th.nn.Module]) -> float:
