@@ -111,7 +111,7 @@ def check_precision(precision: str) -> None:
 
 def cpu_multiplies_bf16_natively() -> bool:
     """Whether oneDNN multiplies bfloat16 matrices on this CPU (AVX-512 BF16 or AMX). Without it torch falls back to a
-    reference kernel: 1.6-15 GFLOP/s against 25-80 in float32 on an AVX2-only AMD EPYC (``docs/throughput.md``)."""
+    reference kernel: 1.6-15 GFLOP/s against 19-80 in float32 on an AVX2-only AMD EPYC (``docs/throughput.md``)."""
     return bool(th.ops.mkldnn._is_mkldnn_bf16_supported())
 
 
