@@ -313,35 +313,45 @@ def test_an_interrupted_run_is_not_recorded(tmp_path, monkeypatch) -> None:
     assert not list(tmp_path.rglob("result.json"))
 
 
+def test_merged_learning_curves_are_in_step_order_and_the_other_curve_wins_a_shared_step() -> None:
+    from sb3_dtsinfer.reproduce.execute import LearningCurve
+
+    earlier = LearningCurve([480, 240], [[[2.0]], [[1.0]]])
+    merged = earlier.merged_with(LearningCurve([720, 480], [[[4.0]], [[3.0]]]))
+    assert merged == LearningCurve([240, 480, 720], [[[1.0]], [[3.0]], [[4.0]]])
+
+
 def test_an_interrupted_run_resumes_from_its_latest_checkpoint(tmp_path, monkeypatch) -> None:
-    """Interrupted at 900 of 1200 steps with a checkpoint every 600: the rerun trains 600 more from the checkpoint
-    (model and replay buffer, the step count carried on), keeps the evaluations up to it and evaluates after it at
-    the steps of the uninterrupted run."""
+    """Interrupted twice, at 400 and at 700 of 1200 steps, with a checkpoint every 300: each rerun trains on from
+    the latest checkpoint (model and replay buffer, the step count carried on), and the finished run's curve has
+    the evaluations of the uninterrupted run, those made before each checkpoint kept and those after it redone."""
     from sb3_dtsinfer import DTSInfer
     from sb3_dtsinfer.reproduce.execute import execute_run
 
-    monkeypatch.setitem(CHECKPOINT_STEPS, "smoke", 600)
+    monkeypatch.setitem(CHECKPOINT_STEPS, "smoke", 300)
     spec, folder = RunSpec("dtsinfer", POINT, 0, "smoke"), tmp_path / "run"
     learn = DTSInfer.learn
 
     def interrupted_learn(self, total_timesteps, **kwargs):
-        learn(self, 900, **kwargs)
+        learn(self, 400, **kwargs)
         raise KeyboardInterrupt
 
     monkeypatch.setattr(DTSInfer, "learn", interrupted_learn)
-    with pytest.raises(SystemExit):
-        execute_run(spec, str(folder))
-    assert sorted(path.name for path in (folder / "checkpoints").iterdir()) == [
-        "checkpoint_600_steps.zip",
-        "checkpoint_replay_buffer_600_steps.pkl",
-    ]
+    for checkpoint in (300, 600):
+        with pytest.raises(SystemExit):
+            execute_run(spec, str(folder))
+        assert sorted(path.name for path in (folder / "checkpoints").iterdir()) == [
+            f"checkpoint_{checkpoint}_steps.zip",
+            f"checkpoint_replay_buffer_{checkpoint}_steps.pkl",
+        ]
     monkeypatch.setattr(DTSInfer, "learn", learn)
     result = execute_run(spec, str(folder))
-    assert result.steps == 1200 and result.curve.timesteps == [240, 480, 720, 960, 1200], "evaluations after 600 redone"
+    assert result.steps == 1200 and result.curve.timesteps == [240, 480, 720, 960, 1200]
     log = (folder / "train.log").read_text()
-    assert "Loading pretrained agent" in log and "Loading replay buffer" in log
+    assert log.count("Loading pretrained agent") == 2 and log.count("Loading replay buffer") == 2
     record = json.loads((folder / "resume.json").read_text())
-    assert record["resumed_from"] == [600] and 0 < record["carried_seconds"] < result.wall_seconds
+    assert record["resumed_from"] == [300, 600] and 0 < record["carried_seconds"] < result.wall_seconds
+    assert sorted(path.name for path in folder.iterdir() if path.suffix == ".npz") == ["evaluations.npz"]
     assert sorted(path.name for path in (folder / "checkpoints").iterdir()) == [
         "checkpoint_1200_steps.zip",
         "checkpoint_replay_buffer_1200_steps.pkl",

@@ -37,6 +37,9 @@ if TYPE_CHECKING:
 
 #: seconds a Ray instance may take to run its first task before ``--ray`` gives up with an error
 RAY_WORKER_TIMEOUT_S = 120.0
+#: A run's learning curve (:class:`~sb3_dtsinfer.MetaEvalCallback`'s file), and, while a resumed attempt trains, the
+#: evaluations of the attempts before it up to its checkpoint.
+EVALUATIONS, EARLIER_EVALUATIONS = "evaluations.npz", "evaluations_before_checkpoint.npz"
 
 
 @dataclass(frozen=True)
@@ -72,9 +75,17 @@ class LearningCurve:
         kept = [i for i, step in enumerate(curve.timesteps) if step <= steps]
         return cls([curve.timesteps[i] for i in kept], [curve.results[i] for i in kept])
 
-    def followed_by(self, later: LearningCurve) -> LearningCurve:
-        """This curve, then ``later``'s evaluations (a run resumed from a checkpoint)."""
-        return LearningCurve(self.timesteps + later.timesteps, self.results + later.results)
+    def merged_with(self, other: LearningCurve) -> LearningCurve:
+        """The evaluations of both curves in step order; at a step that both have, ``other``'s (a run resumed from a
+        checkpoint: the evaluations before it, then those of the attempt that resumed).
+
+        :param other: the curve whose evaluations win
+        """
+        by_step = {
+            step: result for curve in (self, other) for step, result in zip(curve.timesteps, curve.results, strict=True)
+        }
+        steps = sorted(by_step)
+        return LearningCurve(steps, [by_step[step] for step in steps])
 
     def save(self, path: Path) -> None:
         """Write the curve as an ``evaluations.npz``.
@@ -181,10 +192,11 @@ def _train(spec: RunSpec, folder: Path, entry: dict[str, Any], steps: int, check
     resumed = checkpoint is not None
     argv = ["--algo", spec.zoo_algo, "--env", spec.env, "-f", str(folder / "logs"), "--seed", str(spec.seed)]
     if resumed:
-        earlier_curve = LearningCurve.load_until(folder / "evaluations.npz", checkpoint.steps)
+        earlier_curve = keep_evaluations_before(folder, checkpoint.steps)
         argv += ["-i", str(prepare_resume(folder, checkpoint)), "-n", str(steps - checkpoint.steps)]
     else:
-        (folder / RESUME_RECORD).unlink(missing_ok=True)
+        for record in (RESUME_RECORD, EARLIER_EVALUATIONS):
+            (folder / record).unlink(missing_ok=True)
         argv += ["-n", str(steps)]
     if spec.env_kwargs:
         argv += ["--env-kwargs", *(f"{key}:{value!r}" for key, value in spec.env_kwargs.items())]
@@ -196,8 +208,27 @@ def _train(spec: RunSpec, folder: Path, entry: dict[str, Any], steps: int, check
         zoo_train([*argv, "-conf", str(config)], continue_step_count=True)
         wall_seconds = time.perf_counter() - start + float(resume_record(folder)["carried_seconds"])  # 0 unless resumed
     if resumed:
-        earlier_curve.followed_by(LearningCurve.load(folder / "evaluations.npz")).save(folder / "evaluations.npz")
+        attempt_curve = LearningCurve.load_until(folder / EVALUATIONS, steps)
+        earlier_curve.merged_with(attempt_curve).save(folder / EVALUATIONS)
+        (folder / EARLIER_EVALUATIONS).unlink()
     return wall_seconds
+
+
+def keep_evaluations_before(folder: Path, steps: int) -> LearningCurve:
+    """Before a resumed attempt: the run's evaluations up to its checkpoint at ``steps``, from every earlier attempt,
+    saved in :data:`EARLIER_EVALUATIONS` (the attempt's callback rewrites ``evaluations.npz`` with its own, so an
+    attempt interrupted in turn would otherwise lose them). The evaluations after the checkpoint are dropped: they
+    belong to the interrupted training that the attempt replaces.
+
+    :param folder: the run's folder
+    :param steps: the checkpoint's step count
+    :return: the evaluations up to ``steps``
+    """
+    earlier = LearningCurve.load_until(folder / EARLIER_EVALUATIONS, steps)
+    curve = earlier.merged_with(LearningCurve.load_until(folder / EVALUATIONS, steps))
+    curve.save(folder / EARLIER_EVALUATIONS)
+    (folder / EVALUATIONS).unlink(missing_ok=True)
+    return curve
 
 
 def zoo_algo_class(spec: RunSpec) -> type[BaseAlgorithm]:
@@ -297,7 +328,7 @@ def execute_run(spec: RunSpec, work_dir: str, threads: int = 1) -> RunResult:
         steps=steps,
         wall_seconds=wall_seconds,
         n_tasks=len(results["none"].tasks),
-        curve=LearningCurve.load(folder / "evaluations.npz"),
+        curve=LearningCurve.load(folder / EVALUATIONS),
         train_returns=train.mean.tolist(),
         **held_out_fields(results),
         torch_threads=th.get_num_threads(),
@@ -326,7 +357,7 @@ def save_result(out: Path, result: RunResult) -> None:
     """
     folder = out / result.spec.folder
     folder.mkdir(parents=True, exist_ok=True)
-    result.curve.save(folder / "evaluations.npz")
+    result.curve.save(folder / EVALUATIONS)
     partial = folder / "result.json.partial"
     partial.write_text(result.to_json())
     partial.replace(folder / "result.json")  # atomic: a result is there whole or not at all

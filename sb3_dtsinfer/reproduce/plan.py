@@ -54,7 +54,7 @@ BUDGET_STEPS: dict[str, dict[str, int | None]] = {
 }
 #: Budget -> env steps between a run's checkpoints (model and replay buffer; ``None``: none), from which an
 #: interrupted run resumes (:mod:`~sb3_dtsinfer.reproduce.checkpoints`).
-CHECKPOINT_STEPS: dict[str, int | None] = {"smoke": None, "small": None, "medium": 50_000, "paper": 100_000}
+CHECKPOINT_STEPS: dict[str, int | None] = {"smoke": None, "small": None, "medium": 10_000, "paper": 100_000}
 CHECKPOINT_CALLBACK = "sb3_dtsinfer.reproduce.checkpoints.LatestCheckpointCallback"
 #: Smoke runs: tiny nets and warm-ups per Zoo algorithm, so that the whole pipeline runs in seconds.
 SMOKE_OVERRIDES: dict[str, dict[str, Any]] = {

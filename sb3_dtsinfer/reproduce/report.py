@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from sb3_dtsinfer.evaluate import NOISE_MODELS
-from sb3_dtsinfer.reproduce.execute import RunResult
+from sb3_dtsinfer.reproduce.execute import EVALUATIONS, RunResult
 from sb3_dtsinfer.reproduce.plan import (
     EXPERIMENTS,
     EXPLORATION_EPISODES,
@@ -352,9 +352,7 @@ def write_plots(results: Sequence[RunResult], out: Path) -> list[Path]:
     for env in sorted({r.spec.env for r in results}):
         runs = [r for r in results if r.spec.env == env]
         algos = sorted({r.spec.algo for r in runs})
-        curves = {
-            algo: [out / r.spec.folder / "evaluations.npz" for r in runs if r.spec.algo == algo] for algo in algos
-        }
+        curves = {algo: [out / r.spec.folder / EVALUATIONS for r in runs if r.spec.algo == algo] for algo in algos}
         by_seed = {algo: np.array([r.returns["none"] for r in runs if r.spec.algo == algo]) for algo in algos}
         linthresh = outlier_linthresh([np.ravel(r.curve.results) for r in runs] + list(by_seed.values()))
         paths.append(plot_learning_curves(curves, out / f"learning_{short_name(env)}.png", symlog_linthresh=linthresh))
