@@ -9,7 +9,7 @@ MultiTaskCheetahVel-v0:
       n_tasks: 10
       verbose: 0
   - sb3_dtsinfer.reproduce.checkpoints.LatestCheckpointCallback:
-      save_freq: 50000
+      save_freq: 10000
       save_path: /work/main/docs/results/medium/runs/pearl/MultiTaskCheetahVel-v0/seed0/checkpoints
   n_timesteps: 300000
   policy: MlpPolicy
