@@ -321,6 +321,30 @@ def test_merged_learning_curves_are_in_step_order_and_the_other_curve_wins_a_sha
     assert merged == LearningCurve([240, 480, 720], [[[1.0]], [[3.0]], [[4.0]]])
 
 
+def test_a_checkpoint_holds_the_update_that_follows_its_rollout(tmp_path) -> None:
+    """Rollouts of 100 steps, then 10 gradient steps: the checkpoint due at step 200 is written after the update
+    of that rollout (written inside the rollout, it would lack it and a resumed run would skip it)."""
+    from stable_baselines3 import TD3
+
+    from sb3_dtsinfer.reproduce.checkpoints import LatestCheckpointCallback
+
+    model = TD3(
+        "MlpPolicy",
+        "Pendulum-v1",
+        learning_starts=100,
+        train_freq=100,
+        gradient_steps=10,
+        policy_kwargs={"net_arch": [8]},
+    )
+    model.learn(300, callback=LatestCheckpointCallback(200, str(tmp_path)))
+    saved = TD3.load(tmp_path / "checkpoint_200_steps.zip")
+    assert saved.num_timesteps == 200 and saved._n_updates == 10
+    assert sorted(path.name for path in tmp_path.iterdir()) == [
+        "checkpoint_200_steps.zip",
+        "checkpoint_replay_buffer_200_steps.pkl",
+    ]
+
+
 def test_an_interrupted_run_resumes_from_its_latest_checkpoint(tmp_path, monkeypatch) -> None:
     """Interrupted twice, at 400 and at 700 of 1200 steps, with a checkpoint every 300: each rerun trains on from
     the latest checkpoint (model and replay buffer, the step count carried on), and the finished run's curve has

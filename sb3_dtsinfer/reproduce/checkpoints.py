@@ -1,10 +1,11 @@
 """Checkpoints of long runs, from which an interrupted run resumes instead of starting over.
 
 During training :class:`LatestCheckpointCallback` (SB3's ``CheckpointCallback`` that keeps only the newest checkpoint)
-saves the model and, for off-policy algorithms, its replay buffer every ``save_freq`` calls into the run's
-``checkpoints/`` folder. When the run is started again, :func:`latest_checkpoint` finds the newest complete one and
-:func:`prepare_resume` lays it out as the Zoo's ``-i`` expects (``model.zip`` with ``replay_buffer.pkl`` beside it);
-the step count then carries on from the checkpoint (see :func:`sb3_dtsinfer.train.main`).
+saves the model and, for off-policy algorithms, its replay buffer every ``save_freq`` calls (after the update
+that follows the rollout) into the run's ``checkpoints/`` folder. When the run is started again,
+:func:`latest_checkpoint` finds the newest complete one and :func:`prepare_resume` lays it out as the Zoo's ``-i``
+expects (``model.zip`` with ``replay_buffer.pkl`` beside it); the step count then carries on from the checkpoint
+(see :func:`sb3_dtsinfer.train.main`).
 """
 
 from __future__ import annotations
@@ -30,7 +31,12 @@ ATTEMPT_STARTED = "attempt_started"
 
 
 class LatestCheckpointCallback(CheckpointCallback):
-    """SB3's ``CheckpointCallback`` that deletes the older checkpoints once a newer one is written whole.
+    """SB3's ``CheckpointCallback`` that saves after the update that follows a rollout and deletes the older
+    checkpoints once a newer one is written whole.
+
+    A checkpoint falls due every ``save_freq`` calls and is written at the start of the next rollout (or at the end
+    of training): SB3 calls ``_on_step`` inside the rollout, before the model trains on it, so a checkpoint written
+    there would lack that update and the resumed run would skip it (PEARL's reference schedule: 2000 gradient steps).
 
     :param save_freq: save every this many calls (env steps per sub-env)
     :param save_path: the folder of the checkpoints
@@ -48,14 +54,31 @@ class LatestCheckpointCallback(CheckpointCallback):
         verbose: int = 0,
     ) -> None:
         super().__init__(save_freq, save_path, name_prefix, save_replay_buffer=save_replay_buffer, verbose=verbose)
+        self._save_due = False
 
     def _on_step(self) -> bool:
-        keep_going = super()._on_step()
-        if self.n_calls % self.save_freq == 0:
-            for path in Path(self.save_path).glob(f"{self.name_prefix}_*"):
-                if checkpoint_steps(path) != self.num_timesteps:
-                    path.unlink()
-        return keep_going
+        self._save_due |= self.n_calls % self.save_freq == 0
+        return True
+
+    def _on_rollout_start(self) -> None:
+        self._save_if_due()
+
+    def _on_training_end(self) -> None:
+        self._save_if_due()
+
+    def _save_if_due(self) -> None:
+        """Write the model (and the replay buffer) as ``<prefix>_<steps>_steps``, then delete the older checkpoints."""
+        if not self._save_due:
+            return
+        self._save_due = False
+        self.model.save(self._checkpoint_path(extension="zip"))
+        if self.save_replay_buffer and getattr(self.model, "replay_buffer", None) is not None:
+            self.model.save_replay_buffer(self._checkpoint_path("replay_buffer_", extension="pkl"))  # type: ignore[attr-defined]
+        if self.verbose >= 2:
+            print(f"Saving checkpoint at {self.num_timesteps} steps to {self.save_path}")
+        for path in Path(self.save_path).glob(f"{self.name_prefix}_*"):
+            if checkpoint_steps(path) != self.num_timesteps:
+                path.unlink()
 
 
 def checkpoint_steps(path: Path) -> int | None:
