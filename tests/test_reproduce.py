@@ -345,6 +345,35 @@ def test_a_checkpoint_holds_the_update_that_follows_its_rollout(tmp_path) -> Non
     ]
 
 
+def test_a_checkpoint_stopped_while_written_is_not_taken_for_one(tmp_path, monkeypatch) -> None:
+    """Stopped while the second checkpoint's replay buffer is written (a truncated file, then Ctrl-C): the files
+    written so far keep their temporary names, so the first checkpoint is still the latest and still on disk."""
+    from sb3_dtsinfer.reproduce.checkpoints import LatestCheckpointCallback, latest_checkpoint
+
+    model = TD3("MlpPolicy", "Pendulum-v1", learning_starts=100, train_freq=100, policy_kwargs={"net_arch": [8]})
+    save_replay_buffer = model.save_replay_buffer
+
+    def stopped_at_the_second(path: str) -> None:
+        if model.num_timesteps < 400:
+            return save_replay_buffer(path)
+        Path(path).write_bytes(b"trunc")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(model, "save_replay_buffer", stopped_at_the_second)
+    folder = tmp_path / "checkpoints"
+    with pytest.raises(KeyboardInterrupt):
+        model.learn(500, callback=LatestCheckpointCallback(200, str(folder)))
+    checkpoint = latest_checkpoint(tmp_path, needs_replay_buffer=True)
+    assert checkpoint is not None and checkpoint.steps == 200
+    assert TD3.load(checkpoint.model).num_timesteps == 200
+    assert sorted(path.name for path in folder.iterdir()) == [
+        "checkpoint_200_steps.zip",
+        "checkpoint_400_steps.zip.partial",
+        "checkpoint_replay_buffer_200_steps.pkl",
+        "checkpoint_replay_buffer_400_steps.pkl.partial",
+    ]
+
+
 def test_an_interrupted_run_resumes_from_its_latest_checkpoint(tmp_path, monkeypatch) -> None:
     """Interrupted twice, at 400 and at 700 of 1200 steps, with a checkpoint every 300: each rerun trains on from
     the latest checkpoint (model and replay buffer, the step count carried on), and the finished run's curve has
@@ -407,6 +436,42 @@ def test_a_run_stopped_after_its_last_checkpoint_is_measured_without_training_ag
     result = execute.execute_run(spec, str(folder))
     assert result.steps == 1200 and result.curve.timesteps == [240, 480, 720, 960, 1200]
     assert json.loads((folder / "resume.json").read_text())["resumed_from"] == [1200] and result.wall_seconds > 0
+
+
+def test_a_run_stopped_after_its_last_checkpoint_before_its_evaluations_were_merged_has_all_of_them(
+    tmp_path, monkeypatch
+) -> None:
+    """Interrupted at 400 (checkpoint at 300), then stopped once the resumed attempt trained to the end but before it
+    merged the evaluations made before its checkpoint: the rerun measures the last checkpoint and merges them."""
+    import sb3_dtsinfer.train
+    from sb3_dtsinfer import DTSInfer
+    from sb3_dtsinfer.reproduce.execute import EARLIER_EVALUATIONS, execute_run
+
+    monkeypatch.setitem(CHECKPOINT_STEPS, "smoke", 300)
+    spec, folder = RunSpec("dtsinfer", POINT, 0, "smoke"), tmp_path / "run"
+    learn, zoo_train = DTSInfer.learn, sb3_dtsinfer.train.main
+
+    def interrupted_learn(self, total_timesteps, **kwargs):
+        learn(self, 400, **kwargs)
+        raise KeyboardInterrupt
+
+    def stopped_after_training(*args, **kwargs):
+        zoo_train(*args, **kwargs)
+        raise RuntimeError("stopped")
+
+    monkeypatch.setattr(DTSInfer, "learn", interrupted_learn)
+    with pytest.raises(SystemExit):
+        execute_run(spec, str(folder))
+    monkeypatch.setattr(DTSInfer, "learn", learn)
+    monkeypatch.setattr(sb3_dtsinfer.train, "main", stopped_after_training)
+    with pytest.raises(RuntimeError, match="stopped"):
+        execute_run(spec, str(folder))
+    assert (folder / EARLIER_EVALUATIONS).is_file()
+    monkeypatch.setattr(sb3_dtsinfer.train, "main", zoo_train)
+    result = execute_run(spec, str(folder))
+    assert result.curve.timesteps == [240, 480, 720, 960, 1200]
+    assert not (folder / EARLIER_EVALUATIONS).exists()
+    assert json.loads((folder / "resume.json").read_text())["resumed_from"] == [300, 1200]
 
 
 def test_ctrl_c_cancels_queued_runs_and_stops_running_ones(tmp_path, request) -> None:

@@ -2,7 +2,8 @@
 
 During training :class:`LatestCheckpointCallback` (SB3's ``CheckpointCallback`` that keeps only the newest checkpoint)
 saves the model and, for off-policy algorithms, its replay buffer every ``save_freq`` calls (after the update
-that follows the rollout) into the run's ``checkpoints/`` folder. When the run is started again,
+that follows the rollout) into the run's ``checkpoints/`` folder, each under a temporary name that it takes once
+written whole. When the run is started again,
 :func:`latest_checkpoint` finds the newest complete one and :func:`prepare_resume` lays it out as the Zoo's ``-i``
 expects (``model.zip`` with ``replay_buffer.pkl`` beside it); the step count then carries on from the checkpoint
 (see :func:`sb3_dtsinfer.train.main`).
@@ -11,6 +12,7 @@ expects (``model.zip`` with ``replay_buffer.pkl`` beside it); the step count the
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 import time
@@ -71,14 +73,24 @@ class LatestCheckpointCallback(CheckpointCallback):
         if not self._save_due:
             return
         self._save_due = False
-        self.model.save(self._checkpoint_path(extension="zip"))
+        written = [self._checkpoint_path(extension="zip")]
+        self.model.save(partial_name(written[0]))
         if self.save_replay_buffer and getattr(self.model, "replay_buffer", None) is not None:
-            self.model.save_replay_buffer(self._checkpoint_path("replay_buffer_", extension="pkl"))  # type: ignore[attr-defined]
+            written.append(self._checkpoint_path("replay_buffer_", extension="pkl"))
+            self.model.save_replay_buffer(partial_name(written[1]))  # type: ignore[attr-defined]
+        for path in written:  # a checkpoint takes its name only once written whole
+            os.replace(partial_name(path), path)
         if self.verbose >= 2:
             print(f"Saving checkpoint at {self.num_timesteps} steps to {self.save_path}")
         for path in Path(self.save_path).glob(f"{self.name_prefix}_*"):
             if checkpoint_steps(path) != self.num_timesteps:
                 path.unlink()
+
+
+def partial_name(path: str) -> str:
+    """The name that a checkpoint file is written under before it is renamed to ``path``: a run killed while it
+    writes leaves a file that :func:`latest_checkpoint` does not take for a checkpoint."""
+    return f"{path}.partial"
 
 
 def checkpoint_steps(path: Path) -> int | None:

@@ -166,6 +166,7 @@ def train_and_evaluate(
     checkpoint = latest_checkpoint(folder, issubclass(algo_class, OffPolicyAlgorithm))
     if checkpoint is not None and checkpoint.steps >= steps:  # trained whole, stopped before its result was written
         record_interrupted_attempt(folder, checkpoint)
+        restore_earlier_evaluations(folder, steps)
         wall_seconds, model_path = float(resume_record(folder)["carried_seconds"]), checkpoint.model
     else:
         wall_seconds = _train(spec, folder, entry, steps, checkpoint)
@@ -192,7 +193,7 @@ def _train(spec: RunSpec, folder: Path, entry: dict[str, Any], steps: int, check
     resumed = checkpoint is not None
     argv = ["--algo", spec.zoo_algo, "--env", spec.env, "-f", str(folder / "logs"), "--seed", str(spec.seed)]
     if resumed:
-        earlier_curve = keep_evaluations_before(folder, checkpoint.steps)
+        keep_evaluations_before(folder, checkpoint.steps)
         argv += ["-i", str(prepare_resume(folder, checkpoint)), "-n", str(steps - checkpoint.steps)]
     else:
         for record in (RESUME_RECORD, EARLIER_EVALUATIONS):
@@ -207,14 +208,11 @@ def _train(spec: RunSpec, folder: Path, entry: dict[str, Any], steps: int, check
         start = time.perf_counter()
         zoo_train([*argv, "-conf", str(config)], continue_step_count=True)
         wall_seconds = time.perf_counter() - start + float(resume_record(folder)["carried_seconds"])  # 0 unless resumed
-    if resumed:
-        attempt_curve = LearningCurve.load_until(folder / EVALUATIONS, steps)
-        earlier_curve.merged_with(attempt_curve).save(folder / EVALUATIONS)
-        (folder / EARLIER_EVALUATIONS).unlink()
+    restore_earlier_evaluations(folder, steps)
     return wall_seconds
 
 
-def keep_evaluations_before(folder: Path, steps: int) -> LearningCurve:
+def keep_evaluations_before(folder: Path, steps: int) -> None:
     """Before a resumed attempt: the run's evaluations up to its checkpoint at ``steps``, from every earlier attempt,
     saved in :data:`EARLIER_EVALUATIONS` (the attempt's callback rewrites ``evaluations.npz`` with its own, so an
     attempt interrupted in turn would otherwise lose them). The evaluations after the checkpoint are dropped: they
@@ -222,13 +220,27 @@ def keep_evaluations_before(folder: Path, steps: int) -> LearningCurve:
 
     :param folder: the run's folder
     :param steps: the checkpoint's step count
-    :return: the evaluations up to ``steps``
     """
     earlier = LearningCurve.load_until(folder / EARLIER_EVALUATIONS, steps)
-    curve = earlier.merged_with(LearningCurve.load_until(folder / EVALUATIONS, steps))
-    curve.save(folder / EARLIER_EVALUATIONS)
+    earlier.merged_with(LearningCurve.load_until(folder / EVALUATIONS, steps)).save(folder / EARLIER_EVALUATIONS)
     (folder / EVALUATIONS).unlink(missing_ok=True)
-    return curve
+
+
+def restore_earlier_evaluations(folder: Path, steps: int) -> None:
+    """After a resumed attempt trained: merge the evaluations that :func:`keep_evaluations_before` kept with the
+    attempt's own (up to ``steps``) into ``evaluations.npz``; nothing if it kept none. A run stopped after its last
+    checkpoint but before this merge is measured without training again (:func:`train_and_evaluate`) and merges
+    them then.
+
+    :param folder: the run's folder
+    :param steps: the run's training steps
+    """
+    earlier = folder / EARLIER_EVALUATIONS
+    if not earlier.is_file():
+        return
+    attempt_curve = LearningCurve.load_until(folder / EVALUATIONS, steps)
+    LearningCurve.load(earlier).merged_with(attempt_curve).save(folder / EVALUATIONS)
+    earlier.unlink()
 
 
 def zoo_algo_class(spec: RunSpec) -> type[BaseAlgorithm]:
