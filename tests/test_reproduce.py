@@ -324,8 +324,6 @@ def test_merged_learning_curves_are_in_step_order_and_the_other_curve_wins_a_sha
 def test_a_checkpoint_holds_the_update_that_follows_its_rollout(tmp_path) -> None:
     """Rollouts of 100 steps, then 10 gradient steps: the checkpoint due at step 200 is written after the update
     of that rollout (written inside the rollout, it would lack it and a resumed run would skip it)."""
-    from stable_baselines3 import TD3
-
     from sb3_dtsinfer.reproduce.checkpoints import LatestCheckpointCallback
 
     model = TD3(

@@ -88,8 +88,8 @@ class LatestCheckpointCallback(CheckpointCallback):
 
 
 def partial_name(path: str) -> str:
-    """The name that a checkpoint file is written under before it is renamed to ``path``: a run killed while it
-    writes leaves a file that :func:`latest_checkpoint` does not take for a checkpoint."""
+    """The name that a run's file (a checkpoint, a result) is written under before it is renamed to ``path``: a run
+    killed while it writes leaves a file that is not taken for a checkpoint (:func:`latest_checkpoint`) or a result."""
     return f"{path}.partial"
 
 

@@ -25,6 +25,7 @@ from sb3_dtsinfer.reproduce.checkpoints import (
     Checkpoint,
     latest_checkpoint,
     mark_attempt_start,
+    partial_name,
     prepare_resume,
     record_interrupted_attempt,
     resume_record,
@@ -370,9 +371,10 @@ def save_result(out: Path, result: RunResult) -> None:
     folder = out / result.spec.folder
     folder.mkdir(parents=True, exist_ok=True)
     result.curve.save(folder / EVALUATIONS)
-    partial = folder / "result.json.partial"
+    final = folder / "result.json"
+    partial = Path(partial_name(str(final)))
     partial.write_text(result.to_json())
-    partial.replace(folder / "result.json")  # atomic: a result is there whole or not at all
+    partial.replace(final)  # atomic: a result is there whole or not at all
 
 
 def add_missing_measurements(out: Path, result: RunResult) -> RunResult:
