@@ -12,6 +12,9 @@ on this machine), so the benchmark times the pieces and projects the schedule fr
   transitions, one batched product) and with the one before the issue (16 x 16);
 - projected env-steps/s: reference ``E / (E / collect + G * step)`` with ``E`` env steps and ``G`` gradient steps per
   iteration (its initial data collects at the collection rate); interleaved ``1 / (1 / collect + step)``.
+
+The model has the packaged Zoo entry's settings for ``--env`` that set a gradient step's size (meta-batch, context
+batch, KL weight, nets: ``zoo_configs/pearl.yml``), so the figures are those of the runs that ``reproduce`` trains.
 """
 
 from __future__ import annotations
@@ -21,11 +24,26 @@ import json
 import platform
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch as th
+import yaml
 
 from sb3_dtsinfer import PEARL
+from sb3_dtsinfer.zoo import default_config
+
+#: The Zoo entry's keys that set the size of a gradient step.
+STEP_SETTINGS = ("task_batch_size", "context_batch_size", "kl_weight")
+
+
+def zoo_step_settings(env_id: str) -> dict[str, Any]:
+    """The packaged PEARL Zoo entry's settings of ``env_id`` that set a gradient step's size, as PEARL arguments."""
+    entry = yaml.safe_load(default_config("pearl").read_text())[env_id]
+    settings = {key: entry[key] for key in STEP_SETTINGS if key in entry}
+    # the Zoo's format: a Python expression in a string, which the Zoo evaluates the same way
+    settings["policy_kwargs"] = eval(entry["policy_kwargs"])
+    return settings
 
 
 def median_step_seconds(model: PEARL, per_task: int, n_steps: int) -> float:
@@ -47,7 +65,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/pearl_speed.json"))
     args = parser.parse_args()
     th.set_num_threads(args.threads)
-    model = PEARL(args.env, initial_episodes=1, seed=0, device="cpu")
+    settings = zoo_step_settings(args.env)
+    model = PEARL(args.env, initial_episodes=1, seed=0, device="cpu", **settings)
     start = time.perf_counter()
     model.learn(model.learning_starts)  # one episode per training task: collection only
     collect_rate = model.learning_starts / (time.perf_counter() - start)
@@ -58,6 +77,7 @@ def main() -> None:
     record = {
         "env": args.env,
         "torch_threads": args.threads,
+        "zoo_settings": {**settings, "policy_kwargs": str(settings["policy_kwargs"])},
         "machine": platform.processor() or platform.machine(),
         "collection_env_steps_per_s": round(collect_rate, 1),
         "reference_gradient_step_s": round(reference_step, 4),

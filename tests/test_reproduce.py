@@ -18,6 +18,7 @@ from stable_baselines3 import TD3
 
 from sb3_dtsinfer.evaluate import NOISE_MODELS
 from sb3_dtsinfer.reproduce import (
+    ANT,
     BUDGET_STEPS,
     CHECKPOINT_STEPS,
     CHEETAH_VEL,
@@ -223,6 +224,9 @@ def test_plans_and_hyperparameters(tmp_path) -> None:
     assert steps == 100_000 and entry["initial_episodes"] == 1, "below 300k steps: the short initial sweep"
     entry, steps = run_hyperparameters(RunSpec("pearl", "MultiTaskCheetahVel-v0", 0, "medium"), tmp_path)
     assert steps == 300_000 and "initial_episodes" not in entry, "from 300k steps on: the reference's initial data"
+    entry, steps = run_hyperparameters(RunSpec("pearl", ANT, 0, "medium"), tmp_path)
+    assert steps == 45_000 and entry["initial_episodes"] == 1, "Ant-Goal: the reference's initial data is 300k steps"
+    assert run_hyperparameters(RunSpec("dtsinfer", ANT, 0, "medium"), tmp_path)[1] == 300_000, "only PEARL is short"
     entry, steps = run_hyperparameters(RunSpec("oracle", POINT, 0, "medium"), tmp_path)
     assert steps == 100_000 and entry["callback"][0]["sb3_dtsinfer.MetaEvalCallback"]["env_kwargs"] == {"oracle": True}
     entry, steps = run_hyperparameters(RunSpec("rl2", POINT, 0, "paper"), tmp_path)
@@ -268,6 +272,16 @@ def test_the_noise_table_shows_the_spread_over_repeated_evaluations(smoke, tmp_p
     row = next(line for line in report.splitlines() if line.startswith("| dtsinfer |"))
     assert row.count("; eval sd 2.00") == len(NOISE_MODELS), "the sd of the one seed with repeats"
     assert f"mean over {N_REPEATS} evaluations" in report
+
+
+def test_a_run_below_its_budget_is_named_in_its_table_heading_and_the_protocol(smoke, tmp_path) -> None:
+    runs = [
+        replace(smoke[1][0], spec=RunSpec(algo, ANT, 0, "medium"), steps=steps)
+        for algo, steps in [("dtsinfer", 300_000), ("pearl", 45_000), ("td3", 300_000)]
+    ]
+    report = write_report(runs, ["comparison"], tmp_path).read_text()
+    assert "## comparison (budget medium: AntGoal 300,000 steps (pearl 45,000); 1 seed)" in report
+    assert "pearl on AntGoal at the medium budget: 45,000 steps, initial_episodes 1." in report
 
 
 def test_report_only_reports_the_finished_runs(smoke, tmp_path, capsys) -> None:

@@ -90,6 +90,15 @@ GRADIENT_META_SHORT = {"meta_batch_size": 5, "rollouts_per_task": 10, "n_envs": 
 #: would give 56 (112k gradient steps, up to 10 h).
 PEARL_SHORT_INITIAL_EPISODES = 1
 PEARL_SHORT_INITIAL_BUDGETS = ("smoke", "small")
+#: (budget, variant, env) -> (training steps, hyperparameters added): runs that train fewer steps than their budget
+#: because one CPU session cannot afford it. PEARL on Ant-Goal: the reference's initial data (2000 steps on each of
+#: the 150 training tasks) is the medium budget's whole 300k steps, so the run would never train; and one reference
+#: iteration (5000 env steps, then 4000 gradient steps of 10 tasks x 256 transitions at 0.43 s each on one CPU thread)
+#: takes about 29 minutes, so 300k steps after one initial episode per task (54 iterations) would take about 26 h.
+#: The medium run collects one episode per task and trains 3 iterations: 45k steps, 12k gradient steps.
+SHORT_RUNS: dict[tuple[str, str, str], tuple[int, dict[str, Any]]] = {
+    ("medium", "pearl", ANT): (45_000, {"initial_episodes": PEARL_SHORT_INITIAL_EPISODES}),
+}
 N_EPISODES = 3
 #: Of them, how many only explore before the posterior is first inferred (see ``evaluate_adaptation``).
 EXPLORATION_EPISODES = 0
@@ -170,10 +179,12 @@ def run_hyperparameters(spec: RunSpec, work_dir: Path, steps: int | None = None)
     zoo_algo, flags = VARIANTS[spec.algo]
     entry = dict(yaml.safe_load(default_config(zoo_algo).read_text())[spec.env])
     entry.update(flags)
-    steps = steps or BUDGET_STEPS[spec.budget][spec.env] or int(float(entry["n_timesteps"]))
+    short_steps, short_flags = SHORT_RUNS.get((spec.budget, spec.algo, spec.env), (None, {}))
+    steps = steps or short_steps or BUDGET_STEPS[spec.budget][spec.env] or int(float(entry["n_timesteps"]))
     entry["n_timesteps"] = steps
     if zoo_algo == "pearl" and spec.budget in PEARL_SHORT_INITIAL_BUDGETS:
         entry["initial_episodes"] = PEARL_SHORT_INITIAL_EPISODES
+    entry.update(short_flags)
     if zoo_algo in ("maml", "promp") and spec.budget != "paper":
         entry.update(GRADIENT_META_SHORT)
     if spec.budget == "smoke":

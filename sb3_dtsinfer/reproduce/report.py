@@ -4,6 +4,7 @@ and a bootstrap 95% CI over seeds) and the plots."""
 from __future__ import annotations
 
 import csv
+from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
@@ -21,6 +22,7 @@ from sb3_dtsinfer.reproduce.plan import (
     PAPER_COMPARISON,
     PEARL_SHORT_INITIAL_BUDGETS,
     PEARL_SHORT_INITIAL_EPISODES,
+    SHORT_RUNS,
 )
 
 
@@ -178,16 +180,39 @@ def short_name(env: str) -> str:
     return env.removeprefix("MultiTask").removesuffix("-v0")
 
 
+def env_steps(results: Sequence[RunResult], env: str) -> str:
+    """``AntGoal 300,000 steps (pearl 45,000)``: the steps most of ``env``'s runs trained, and the algorithms that
+    trained another number.
+
+    :param results: runs, some of them on ``env``
+    :param env: an env id
+    :return: the steps of its runs
+    """
+    by_algo = {r.spec.algo: r.steps for r in results if r.spec.env == env}
+    usual = Counter(by_algo.values()).most_common(1)[0][0]
+    others = ", ".join(f"{algo} {n:,}" for algo, n in sorted(by_algo.items()) if n != usual)
+    return f"{short_name(env)} {usual:,} steps" + (f" ({others})" if others else "")
+
+
 def budget_heading(results: Sequence[RunResult]) -> str:
     """``budget small: PointNav 50,000 steps; 2 seeds``: what the numbers of a table were measured at.
 
     :param results: the table's results (not empty)
     :return: the heading's budget part
     """
-    steps = {r.spec.env: r.steps for r in results}
     n_seeds = len({r.spec.seed for r in results})
-    spent = ", ".join(f"{short_name(env)} {n:,} steps" for env, n in sorted(steps.items()))
+    spent = ", ".join(env_steps(results, env) for env in sorted({r.spec.env for r in results}))
     return f"budget {results[0].spec.budget}: {spent}; {n_seeds} seed{'s' if n_seeds > 1 else ''}"
+
+
+def short_runs_sentence() -> str:
+    """The sentence that names the runs which train fewer steps than their budget (:data:`SHORT_RUNS`)."""
+    runs = "; ".join(
+        f"{algo} on {short_name(env)} at the {budget} budget: {steps:,} steps"
+        + "".join(f", {key} {value}" for key, value in flags.items())
+        for (budget, algo, env), (steps, flags) in sorted(SHORT_RUNS.items())
+    )
+    return f"Runs below their budget's steps, which one CPU session cannot afford (see `reproduce/plan.py`): {runs}."
 
 
 def markdown_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str]:
@@ -391,7 +416,7 @@ def write_report(results: Sequence[RunResult], experiments: Sequence[str], out: 
         "paper counterpart or a navigation curve, on as many training tasks with the same protocol. PEARL runs "
         "the reference's collection schedule and initial data (2000 steps per training task on the MuJoCo envs); "
         f"on the {' and '.join(PEARL_SHORT_INITIAL_BUDGETS)} budgets the initial data is "
-        f"{PEARL_SHORT_INITIAL_EPISODES} episode per training task instead. "
+        f"{PEARL_SHORT_INITIAL_EPISODES} episode per training task instead. {short_runs_sentence()} "
         "MAML and ProMP adapt by inner gradient steps: their episode k is the mean return of a batch of "
         "trajectories after k - 1 steps; below the paper budget an iteration has "
         f"{GRADIENT_META_SHORT['meta_batch_size']} tasks x {GRADIENT_META_SHORT['rollouts_per_task']} trajectories "
