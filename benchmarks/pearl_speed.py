@@ -66,6 +66,7 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     settings = zoo_step_settings(args.env)
+    recorded_settings = {**settings, "policy_kwargs": str(settings["policy_kwargs"])}  # before SAC adds to them
     model = PEARL(args.env, initial_episodes=1, seed=0, device="cpu", **settings)
     start = time.perf_counter()
     model.learn(model.learning_starts)  # one episode per training task: collection only
@@ -77,7 +78,7 @@ def main() -> None:
     record = {
         "env": args.env,
         "torch_threads": args.threads,
-        "zoo_settings": {**settings, "policy_kwargs": str(settings["policy_kwargs"])},
+        "zoo_settings": recorded_settings,
         "machine": platform.processor() or platform.machine(),
         "collection_env_steps_per_s": round(collect_rate, 1),
         "reference_gradient_step_s": round(reference_step, 4),

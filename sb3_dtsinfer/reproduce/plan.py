@@ -93,9 +93,10 @@ PEARL_SHORT_INITIAL_BUDGETS = ("smoke", "small")
 #: (budget, variant, env) -> (training steps, hyperparameters added): runs that train fewer steps than their budget
 #: because one CPU session cannot afford it. PEARL on Ant-Goal: the reference's initial data (2000 steps on each of
 #: the 150 training tasks) is the medium budget's whole 300k steps, so the run would never train; and one reference
-#: iteration (5000 env steps, then 4000 gradient steps of 10 tasks x 256 transitions at 0.43 s each on one CPU thread)
-#: takes about 29 minutes, so 300k steps after one initial episode per task (54 iterations) would take about 26 h.
-#: The medium run collects one episode per task and trains 3 iterations: 45k steps, 12k gradient steps.
+#: iteration (5000 env steps, then 4000 gradient steps of 10 tasks x 256 transitions at 0.33-0.44 s each on one CPU
+#: thread: ``benchmarks/results/pearl_speed_antgoal_threads1.json`` and the medium run's two seeds side by side) takes
+#: 22-30 minutes, so 300k steps after one initial episode per task (54 iterations) would take 20-26 h. The medium
+#: run collects one episode per task and trains 3 iterations: 45k steps, 12k gradient steps.
 SHORT_RUNS: dict[tuple[str, str, str], tuple[int, dict[str, Any]]] = {
     ("medium", "pearl", ANT): (45_000, {"initial_episodes": PEARL_SHORT_INITIAL_EPISODES}),
 }
