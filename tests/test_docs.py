@@ -169,3 +169,44 @@ def test_excluded_guides_are_included_by_a_page():
 )
 def test_results_and_studies_are_pages(note):
     assert (DOCS / note).resolve() in {source.resolve() for source in site_sources()}
+
+
+def include_markers(page: Path) -> list[tuple[Path, dict[str, str]]]:
+    """The MyST includes of ``page`` that cut their file: (the included file, ``{option: quoted text}`` of their
+    ``:start-after:`` and ``:end-before:``)."""
+    lines = page.read_text(encoding="utf-8").splitlines()
+    cuts = []
+    for index, line in enumerate(lines):
+        if (match := MYST_BLOCK.match(line)) and match.group(2) == "include":
+            options = {}
+            for option_line in lines[index + 1 :]:
+                option = re.match(r'^:(start-after|end-before): +"(.*)"$', option_line)
+                if option is None:
+                    break
+                options[option.group(1)] = option.group(2)
+            if options:
+                cuts.append((resolve(page, match.group(3).strip(), ()), options))
+    return cuts
+
+
+def test_cut_includes_find_their_markers_once_and_in_order():
+    """A ``:start-after:`` or ``:end-before:`` text that the included file lost (a regenerated report) or holds twice
+    would include the wrong part, or fail the site's build only."""
+    cuts = [(page, target, options) for page in site_sources() for target, options in include_markers(page)]
+    assert cuts, "no include with :start-after: / :end-before: found (the overview includes the report's tables)"
+    for page, target, options in cuts:
+        assert target is not None, f"{page.relative_to(DOCS)}: an include names no file"
+        text = target.read_text(encoding="utf-8")
+        for option, marker in options.items():
+            assert text.count(marker) == 1, f"{page.relative_to(DOCS)}: {option} {marker!r} is not once in {target}"
+        if len(options) == 2:
+            assert text.index(options["start-after"]) < text.index(options["end-before"]), page
+
+
+def test_results_overview_types_no_result_table():
+    """The overview's per-family results are the report's tables, included, not typed by hand."""
+    text = (DOCS / "results_overview.md").read_text(encoding="utf-8")
+    section = text.split("## Ours against the paper, per family", 1)[1].split("\n## ", 1)[0]
+    typed = [line for line in section.splitlines() if line.startswith("|")]
+    assert not typed, f"table rows typed into the overview's per-family section: {typed[:2]}"
+    assert "{include} results/medium/report.md" in section

@@ -46,7 +46,7 @@ from sb3_dtsinfer.reproduce.locks import LOCK, claim_run, lock_holder
 from sb3_dtsinfer.reproduce.measurement import held_out_fields
 from sb3_dtsinfer.reproduce.plan import planned_runs_in
 from sb3_dtsinfer.reproduce.report import exploration_sentence, write_results_csv
-from sb3_dtsinfer.reproduce.results import LearningCurve
+from sb3_dtsinfer.reproduce.results import LearningCurve, logged_task_readouts
 from sb3_dtsinfer.zoo import default_config
 
 SMOKE = ["--experiment", "navigation", "--budget", "smoke", "--seeds", "1", "--algos", "dtsinfer", "td3"]
@@ -784,3 +784,43 @@ def test_tables_mark_the_dtsinfer_runs_trained_with_an_action_penalty(tmp_path) 
     assert "†" not in unmarked
     rows = list(csv.DictReader(write_results_csv(runs, tmp_path / "results.csv").open()))
     assert [row["action_l2"] for row in rows] == ["1", "0", ""]
+
+
+def _logger_table(rows: dict[str, str]) -> list[str]:
+    """An SB3 logger dump as the Zoo prints it to a run's ``train.log``."""
+    return ["-" * 30, *(f"|    {key:<16} | {value:<8} |" for key, value in rows.items()), "-" * 30]
+
+
+def test_task_readouts_are_read_from_the_log_at_their_evaluations_less_what_a_resume_replaced(tmp_path) -> None:
+    log = tmp_path / "train.log"
+    first_attempt = [
+        "========== MultiTaskPointNav-v0 ==========",
+        *_logger_table({"task_readout_r2": "0.1", "total_timesteps": "20600"}),  # dumped after the 20k evaluation
+        *_logger_table({"total_timesteps": "21200"}),
+        *_logger_table({"task_readout_r2": "0.2", "total_timesteps": "40000"}),
+        *_logger_table({"task_readout_r2": "0.9", "total_timesteps": "60000"}),  # after the 50k checkpoint
+    ]
+    resumed = [
+        "========== MultiTaskPointNav-v0 ==========",
+        "Overwriting n_timesteps with n=50000",
+        "Loading pretrained agent",
+        *_logger_table({"task_readout_r2": "-0.3", "total_timesteps": "70600"}),
+    ]
+    log.write_text("\n".join(first_attempt + resumed) + "\n")
+    readouts = logged_task_readouts(log, 100_000, [20_000, 40_000, 70_000])
+    assert readouts == [[20_000, 0.1], [40_000, 0.2], [70_000, -0.3]], "0.9 was of the attempt the resume replaced"
+    assert logged_task_readouts(tmp_path / "missing.log", 100_000, [20_000]) is None
+    log.write_text("\n".join(_logger_table({"total_timesteps": "20000"})))
+    assert logged_task_readouts(log, 100_000, [20_000]) is None, "no read-out logged"
+
+
+def test_the_report_lists_the_task_readouts_of_the_runs_that_logged_them(smoke, tmp_path) -> None:
+    plain = [replace(smoke[1][0], spec=RunSpec("dtsinfer", POINT, seed, "smoke")) for seed in range(2)]
+    with_readouts = [replace(plain[0], task_readouts=[[10_000, 0.5], [20_000, 0.75]]), plain[1]]
+    report = write_report(with_readouts, ["navigation"], tmp_path).read_text()
+    section = report[report.index("## Task read-out during training") : report.index("## Per seed")]
+    rows = [line for line in section.splitlines() if line.startswith("| dtsinfer")]
+    assert rows == ["| dtsinfer† | PointNav | 0 | 0.50 / 0.75 | 10k / 20k | 0.75 |"], "the one run with read-outs"
+    assert "## Task read-out" not in write_report(plain, ["navigation"], tmp_path).read_text()
+    assert RunResult.from_json(with_readouts[0].to_json()).task_readouts == [[10_000, 0.5], [20_000, 0.75]]
+    assert "task_readouts" not in plain[1].to_json(), "the format of before without them"

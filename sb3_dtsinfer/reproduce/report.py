@@ -30,6 +30,7 @@ from sb3_dtsinfer.reproduce.plan import (
 from sb3_dtsinfer.reproduce.results import EVALUATIONS, RunResult
 from sb3_dtsinfer.reproduce.tables import (
     PER_SEED_SENTENCE,
+    READOUT_SENTENCE,
     SPLIT_HEADINGS,
     SUMMARY_SENTENCE,
     TABLES,
@@ -39,6 +40,7 @@ from sb3_dtsinfer.reproduce.tables import (
     experiment_results,
     info_rate_table,
     per_seed_table,
+    readout_table,
     short_runs_sentence,
     summary_table,
 )
@@ -208,6 +210,8 @@ def write_report(results: Sequence[RunResult], experiments: Sequence[str], out: 
             ]
         note = action_l2_note(subset)
         lines += [] if note is None else [note, ""]
+    if readouts := readout_table(results):
+        lines += ["## Task read-out during training", "", READOUT_SENTENCE, "", *readouts, ""]
     lines += ["## Per seed", "", PER_SEED_SENTENCE, ""]
     for env in sorted({r.spec.env for r in results}):
         lines += [f"### {env_steps(results, env)}", "", *per_seed_table(results, env), ""]

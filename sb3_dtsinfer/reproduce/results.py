@@ -4,7 +4,8 @@ all, and read back."""
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+import re
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,14 @@ from sb3_dtsinfer.reproduce.plan import RunSpec
 
 #: A run's learning curve (:class:`~sb3_dtsinfer.MetaEvalCallback`'s file).
 EVALUATIONS = "evaluations.npz"
+#: A run's console output (the Zoo's, with SB3's logger tables), appended to by every attempt.
+TRAIN_LOG = "train.log"
+#: The rows of an SB3 logger table that :func:`logged_task_readouts` reads.
+_READOUT_ROW = re.compile(r"^\|\s+task_readout_r2\s+\|\s+(\S+)\s+\|$")
+_STEPS_ROW = re.compile(r"^\|\s+total_timesteps\s+\|\s+(\d+)\s+\|$")
+#: The Zoo's lines of an attempt that resumed from a checkpoint: the steps it has left, then the load.
+_STEPS_LEFT_ROW = re.compile(r"^Overwriting n_timesteps with n=(\d+)$")
+_RESUMED_ROW = "Loading pretrained agent"
 
 
 @dataclass(frozen=True)
@@ -91,6 +100,9 @@ class RunResult:
     :param final_info_rates: info key -> the same at the episode's last step
     :param action_l2: the weight of DTSInfer's action penalty (``action_l2``, not in the paper's actor loss) the run
         trained with (``None``: not a DTSInfer run, or a result written before it was recorded)
+    :param task_readouts: ``[step, R^2]`` of each ``meta_eval/task_readout_r2`` that
+        :class:`~sb3_dtsinfer.MetaEvalCallback` logged in training, in step order (``None``: none logged);
+        :func:`load_result` reads them from the run's ``train.log`` where ``result.json`` lacks them
 
     ``train_returns`` and ``repeat_returns`` are ``None`` in results written before they were measured, until
     :func:`~sb3_dtsinfer.reproduce.measurement.add_missing_measurements` measures the run's saved model.
@@ -108,12 +120,13 @@ class RunResult:
     info_rates: dict[str, list[float]] | None = None
     final_info_rates: dict[str, list[float]] | None = None
     action_l2: float | None = None
+    task_readouts: list[list[float]] | None = None
 
     def to_json(self) -> str:
-        """The ``result.json`` text (the spec and the curve as JSON objects; the info rates and ``action_l2`` only
-        when recorded, so a run without them writes the format of before)."""
+        """The ``result.json`` text (the spec and the curve as JSON objects; the info rates, ``action_l2`` and the
+        task read-outs only when recorded, so a run without them writes the format of before)."""
         fields = asdict(self)
-        for name in ("info_rates", "final_info_rates", "action_l2"):
+        for name in ("info_rates", "final_info_rates", "action_l2", "task_readouts"):
             if fields[name] is None:
                 del fields[name]
         return json.dumps(fields, indent=1)
@@ -154,7 +167,47 @@ def load_result(out: Path, spec: RunSpec) -> RunResult | None:
     if not path.is_file():
         return None
     try:
-        return RunResult.from_json(path.read_text())
+        result = RunResult.from_json(path.read_text())
     except (ValueError, KeyError, TypeError) as error:  # json.JSONDecodeError is a ValueError
         print(f"{path} is unreadable ({error}): the run is done again")
         return None
+    readouts = logged_task_readouts(path.parent / TRAIN_LOG, result.steps, result.curve.timesteps)
+    if result.task_readouts is None and readouts:
+        result = replace(result, task_readouts=readouts)
+    return result
+
+
+def logged_task_readouts(path: Path, steps: int, evaluation_steps: list[int]) -> list[list[float]] | None:
+    """``[step, R^2]`` of each ``meta_eval/task_readout_r2`` in a run's ``train.log``, at the step of the evaluation
+    of ``evaluation_steps`` (the run's learning curve) that logged it, in step order.
+
+    SB3's logger prints the read-out in the table of the next dump at or after its evaluation, beside that dump's
+    ``time/total_timesteps``. Every attempt of a run appends to the log; an attempt that resumed from a checkpoint
+    (``Loading pretrained agent``, with ``n_timesteps`` the steps it had left of ``steps``) replaces what earlier
+    attempts logged after that checkpoint.
+
+    :param path: the ``train.log``
+    :param steps: the run's training steps
+    :param evaluation_steps: the steps of the run's evaluations
+    :return: the read-outs, or ``None`` where the file is missing or logged none
+    """
+    if not path.is_file() or not evaluation_steps:
+        return None
+    logged: list[tuple[int, float]] = []
+    readout = None
+    for line in path.read_text(errors="replace").splitlines():
+        if match := _STEPS_LEFT_ROW.match(line):
+            steps_left = int(match.group(1))
+        elif line == _RESUMED_ROW:
+            logged = [(step, value) for step, value in logged if step <= steps - steps_left]
+        elif match := _READOUT_ROW.match(line):
+            readout = float(match.group(1))
+        elif (match := _STEPS_ROW.match(line)) and readout is not None:
+            logged.append((int(match.group(1)), readout))
+            readout = None
+    by_evaluation = {}
+    for step, value in logged:
+        done = [evaluation for evaluation in evaluation_steps if evaluation <= step]
+        if done:
+            by_evaluation[max(done)] = value
+    return [[step, by_evaluation[step]] for step in sorted(by_evaluation)] or None

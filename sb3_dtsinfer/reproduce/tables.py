@@ -263,6 +263,43 @@ PER_SEED_SENTENCE = (
 )
 
 
+#: The sentence above :func:`readout_table`.
+READOUT_SENTENCE = (
+    "How well the task can be read back from the latent during training: `meta_eval/task_readout_r2`, which "
+    "`MetaEvalCallback` logs at every evaluation (each run's `train.log`), the leave-one-out 3-nearest-neighbour "
+    "R^2 of the task parameters from the posterior means after the last adaptation episode, on the run's held-out "
+    "tasks (1: the latent names the task; 0 or below: it does not). Runs whose evaluations logged none (fewer than "
+    "4 tasks, or no task latent) are not listed; an evaluation at the end of a run that stopped before the logger's "
+    "next dump has none."
+)
+
+
+def readout_table(results: Sequence[RunResult]) -> list[str]:
+    """One row per run with logged task read-outs (envs in order, algorithms in the order of
+    :data:`~sb3_dtsinfer.reproduce.plan.VARIANTS`, then seeds): the R^2 at each evaluation, its steps, the last.
+
+    :param results: the runs' results
+    :return: the table's markdown lines (none where no run logged a read-out)
+    """
+    runs = sorted(
+        (r for r in results if r.task_readouts),
+        key=lambda r: (r.spec.env, list(VARIANTS).index(r.spec.algo), r.spec.seed),
+    )
+    header = ["run", "env", "seed", "R^2 at each evaluation", "at steps", "last"]
+    rows = [
+        [
+            algo_label(results, r.spec.algo),
+            short_name(r.spec.env),
+            str(r.spec.seed),
+            " / ".join(f"{value:.2f}" for _, value in r.task_readouts),
+            " / ".join(f"{int(step) // 1000}k" for step, _ in r.task_readouts),
+            f"{r.task_readouts[-1][1]:.2f}",
+        ]
+        for r in runs
+    ]
+    return markdown_table(header, rows) if rows else []
+
+
 #: Experiment -> (table builder, the sentence above the table). Every table is on the held-out tasks; those of
 #: :data:`TRAIN_TASK_TABLES` are given on the training tasks too.
 TABLES: dict[str, tuple[Callable[[Sequence[RunResult], list[str], list[str], str], list[str]], str]] = {
