@@ -421,9 +421,9 @@ def test_the_committed_report_results_page_and_readme_are_what_the_committed_run
     report = write_report(results, experiments, tmp_path).read_text()
     assert report == (MEDIUM / "report.md").read_text(), "run the report command of docs/results.md again"
     per_seed = report[report.index("## Per seed") : report.index("## Plots")]
-    tables = re.findall(r"(?:^\|.*\|\n)+", per_seed, flags=re.MULTILINE)
     page = (MEDIUM.parent.parent / "results.md").read_text()
-    assert len(tables) == 4 and all(table in page for table in tables), "paste the report's per-seed tables again"
+    for heading in re.findall(r"^### (.*)$", per_seed, flags=re.MULTILINE):
+        assert f':start-after: "### {heading}"' in page, f"results.md: include the report's per-seed {heading!r}"
     summary = report[report.index("## Summary") : report.index("## navigation")]
     (summary_table,) = re.findall(r"(?:^\|.*\|\n)+", summary, flags=re.MULTILINE)
     readme = (MEDIUM.parents[2] / "README.md").read_text()

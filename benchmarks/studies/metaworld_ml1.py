@@ -10,7 +10,9 @@ The models take the packaged Zoo entries' values for ``MetaWorldML1-v0`` (``zoo_
 DTSInfer and TD3, 300-300-300 for PEARL, a warm-up of ``--learning-starts`` steps); TD3 is SB3's with Gaussian
 exploration noise 0.1 on a random training variation per episode (:class:`~sb3_dtsinfer.envs.RandomTrainTask`),
 DTSInfer and PEARL keep their other defaults; ``dtsinfer_blind`` is DTSInfer without ``z_c``, ``z_s`` and the
-meta-prior (:data:`BLIND`), the task-blind control with DTSInfer's action penalty.
+meta-prior (:data:`BLIND`), the task-blind control with DTSInfer's action penalty; ``dtsinfer_rank_one`` is DTSInfer
+with rank-one Encoder1 factors (``task_factor="rank_one"``, PointNav's packaged setting: one reward gives the
+distance to a hidden goal, which a diagonal factor cannot hold).
 
 Training runs in chunks of ``--eval-every`` env steps; after each, the model and its replay buffer are saved in the
 run folder and :func:`~sb3_dtsinfer.evaluate_adaptation` runs ``--episodes`` adaptation episodes from the prior,
@@ -47,9 +49,15 @@ from sb3_dtsinfer.common.evaluation import AdaptationResult
 from sb3_dtsinfer.envs import RandomTrainTask
 
 ENV_ID = "MetaWorldML1-v0"
-ALGOS: dict[str, type[BaseAlgorithm]] = {"dtsinfer": DTSInfer, "dtsinfer_blind": DTSInfer, "pearl": PEARL, "td3": TD3}
+ALGOS: dict[str, type[BaseAlgorithm]] = {
+    "dtsinfer": DTSInfer,
+    "dtsinfer_rank_one": DTSInfer,
+    "dtsinfer_blind": DTSInfer,
+    "pearl": PEARL,
+    "td3": TD3,
+}
 #: Episodes before the reported ones in which the agent only collects context (PEARL's reference protocol).
-EXPLORATION_EPISODES = {"dtsinfer": 0, "dtsinfer_blind": 0, "pearl": 2, "td3": 0}
+EXPLORATION_EPISODES = {"dtsinfer": 0, "dtsinfer_rank_one": 0, "dtsinfer_blind": 0, "pearl": 2, "td3": 0}
 #: ``dtsinfer_blind``: DTSInfer without ``z_c``, ``z_s`` and the meta-prior, a task-blind TD3 with DTSInfer's
 #: ``action_l2`` penalty (SB3's TD3 has none, and its actor can saturate).
 BLIND = {"use_task_inference": False, "use_state_inference": False, "use_meta_prior": False}
@@ -81,7 +89,9 @@ def make_model(algo: str, env: gym.Env, learning_starts: int, seed: int) -> Base
     if algo == "pearl":
         return PEARL("MlpPolicy", env, initial_episodes=1, policy_kwargs={"net_arch": [300, 300, 300]}, seed=seed)
     common = {"learning_starts": learning_starts, "policy_kwargs": {"net_arch": [400, 300]}, "seed": seed}
-    if algo == "dtsinfer":
+    if algo in ("dtsinfer", "dtsinfer_rank_one"):
+        if algo == "dtsinfer_rank_one":  # a reward tells the distance to the hidden goal: a rank-one factor holds it
+            common["policy_kwargs"] = {**common["policy_kwargs"], "task_factor": "rank_one"}
         return DTSInfer("MlpPolicy", env, context_batch_size=100, **common)
     if algo == "dtsinfer_blind":
         return DTSInfer("MlpPolicy", env, **BLIND, **common)
