@@ -18,7 +18,7 @@ import rl_zoo3.utils
 import yaml
 from stable_baselines3 import TD3
 
-from sb3_dtsinfer import AdaptationResult
+from sb3_dtsinfer import AdaptationResult, DTSInfer
 from sb3_dtsinfer.noise_evaluation import NOISE_MODELS
 from sb3_dtsinfer.registry import ALGORITHMS
 from sb3_dtsinfer.reproduce import (
@@ -824,3 +824,19 @@ def test_the_report_lists_the_task_readouts_of_the_runs_that_logged_them(smoke, 
     assert "## Task read-out" not in write_report(plain, ["navigation"], tmp_path).read_text()
     assert RunResult.from_json(with_readouts[0].to_json()).task_readouts == [[10_000, 0.5], [20_000, 0.75]]
     assert "task_readouts" not in plain[1].to_json(), "the format of before without them"
+
+
+def test_the_relabel_variant_trains_dtsinfer_with_task_relabelling(tmp_path) -> None:
+    assert VARIANTS["dtsinfer_relabel"] == ("dtsinfer", {"relabel_probability": 0.5})
+    algos, envs = EXPERIMENTS["relabelling"]
+    assert algos == ["dtsinfer", "dtsinfer_relabel", "td3", "oracle"] and envs == [ANT, CHEETAH_VEL, POINT]
+    config = run_config(RunSpec("dtsinfer_relabel", ANT, 0, "medium"), tmp_path)
+    assert config.hyperparameters["relabel_probability"] == 0.5
+    relabel_run = ["--experiment", "relabelling", "--budget", "smoke", "--seeds", "1", "--algos", "dtsinfer_relabel"]
+    (result,) = main([*relabel_run, "--envs", POINT, "--out", str(tmp_path)])
+    assert result.spec.algo == "dtsinfer_relabel" and result.steps == 1200
+    model = DTSInfer.load(next((tmp_path / result.spec.folder / "logs").rglob(f"{POINT}.zip")))
+    assert model.relabel_probability == 0.5, "the Zoo trained it with relabelling"
+    report = (tmp_path / "report.md").read_text()
+    section = report[report.index("## relabelling (budget smoke") : report.index("## Per seed")]
+    assert section.count("| PointNav | ") == 2 and section.count(" | - | - |") == 2, "held-out and training; no paper"

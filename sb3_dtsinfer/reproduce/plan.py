@@ -16,15 +16,19 @@ POINT, CHEETAH_VEL, FWD_BACK, ANT = (
     "MultiTaskCheetahFwdBack-v0",
     "MultiTaskAntGoal-v0",
 )
+#: The ``relabel_probability`` of the ``dtsinfer_relabel`` variant: half of each meta-batch's tasks relabelled.
+RELABEL_PROBABILITY = 0.5
 #: Algorithm name in the report -> (Zoo ``--algo``, hyperparameters added to its packaged entry).
 #: ``dtsinfer_paper_loss``: DTSInfer with the paper's actor loss, without the action penalty (``action_l2``, 1.0 by
-#: default) that the other DTSInfer variants add to it.
+#: default) that the other DTSInfer variants add to it. ``dtsinfer_relabel``: DTSInfer with hindsight task
+#: relabelling (:mod:`~sb3_dtsinfer.common.relabelling`, after HTR), not in the paper.
 VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "dtsinfer": ("dtsinfer", {}),
     "dtsinfer_no_prior": ("dtsinfer", {"use_meta_prior": False}),
     "dtsinfer_no_zc": ("dtsinfer", {"use_task_inference": False}),
     "dtsinfer_no_zs": ("dtsinfer", {"use_state_inference": False}),
     "dtsinfer_paper_loss": ("dtsinfer", {"action_l2": 0.0}),
+    "dtsinfer_relabel": ("dtsinfer", {"relabel_probability": RELABEL_PROBABILITY}),
     "pearl": ("pearl", {}),
     "maml": ("maml", {}),
     "promp": ("promp", {}),
@@ -44,6 +48,7 @@ EXPERIMENTS: dict[str, tuple[list[str], list[str]]] = {
     ),
     "navigation": (["dtsinfer", "pearl", "maml", "rl2", "td3", "oracle"], [POINT]),
     "noise": (["dtsinfer", "pearl", "td3"], [CHEETAH_VEL]),
+    "relabelling": (["dtsinfer", "dtsinfer_relabel", "td3", "oracle"], [ANT, CHEETAH_VEL, POINT]),
 }
 #: Budget -> env -> training steps (``None``: the packaged entry's ``n_timesteps``).
 BUDGET_STEPS: dict[str, dict[str, int | None]] = {

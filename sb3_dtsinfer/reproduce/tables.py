@@ -29,6 +29,7 @@ from sb3_dtsinfer.reproduce.plan import (
     N_REPEATS,
     PAPER_ABLATION,
     PAPER_COMPARISON,
+    RELABEL_PROBABILITY,
     SHORT_RUNS,
     VARIANTS,
 )
@@ -118,7 +119,7 @@ def comparison_table(results: Sequence[RunResult], algos: list[str], envs: list[
     header += ["DTS-Infer (paper, 1M)", "PEARL (paper, 1M)"]
     rows = [
         [env_label(results, env, task_split), *(cell(results, algo, env, task_split=task_split) for algo in algos)]
-        + [str(value) for value in PAPER_COMPARISON[env]]
+        + [str(value) for value in PAPER_COMPARISON.get(env, ("-", "-"))]
         for env in envs
     ]
     return markdown_table(header, rows)
@@ -317,6 +318,12 @@ TABLES: dict[str, tuple[Callable[[Sequence[RunResult], list[str], list[str], str
         "Return by adaptation episode. The paper gives no number here, only that adaptation begins within 10 "
         "collected trajectories (Fig. 7).",
     ),
+    "relabelling": (
+        comparison_table,
+        "Return of the last of 3 adaptation episodes, over seeds, with hindsight task relabelling "
+        f"(`dtsinfer_relabel`: `relabel_probability` {RELABEL_PROBABILITY}) and without; not in the paper, whose "
+        "Table I columns stand beside them (PointNav: none).",
+    ),
     "noise": (
         noise_table,
         "Last of 3 adaptation episodes clean and under each sensor-noise model (Gaussian std 0.1 at every step, "
@@ -329,7 +336,7 @@ TABLES: dict[str, tuple[Callable[[Sequence[RunResult], list[str], list[str], str
 
 
 #: Experiments whose table is given on the training tasks as well as on the held-out ones.
-TRAIN_TASK_TABLES = ("comparison", "ablation", "navigation")
+TRAIN_TASK_TABLES = ("comparison", "ablation", "navigation", "relabelling")
 
 
 #: Task split -> the heading of its table.
