@@ -15,7 +15,7 @@ that training samples from the buffer, for every training task with data and, as
 read-outs, averaged over 20 random 30-task subsets; also the L1 norm of the task parameters (on Ant-Goal the goal's
 distance from the start); ``--task-dims`` reads back only those entries of ``task_to_array`` (Meta-World reach:
 ``3:6``, the goal without the object's start). Three draws of contexts each. The curve is merged into ``--out`` under
-``<env>/<seed folder>/<checkpoint> reward_decoder_weight=<weight>``.
+``<env>/<seed folder>/<checkpoint> reward_decoder_weight=<weight>`` (``--run-name`` replaces the first part).
 """
 
 from __future__ import annotations
@@ -97,6 +97,11 @@ def main() -> None:
     parser.add_argument("--task-dims", default=":", help="START:STOP of task_to_array to read back (default all)")
     parser.add_argument("--reward-decoder-weight", type=float, default=0.0)
     parser.add_argument("--steps", type=int, default=5000)
+    parser.add_argument(
+        "--run-name",
+        default=None,
+        help="the record's run name (default <env>/<seed folder>/<checkpoint>, as reproduce lays out)",
+    )
     args = parse_args(parser)
     th.manual_seed(0)
     model = rebuilt_model(args.checkpoint, args.env, args.reward_decoder_weight, args.env_kwargs)
@@ -112,7 +117,9 @@ def main() -> None:
         losses = {key.split("/")[-1]: round(float(value), 3) for key, value in model.logger.name_to_value.items()}
         curve.append({"steps": done, **buffer_readout(model, task_arrays), **losses})
         print(curve[-1], flush=True)
-    run = f"{args.checkpoint.parent.parent.parent.name}/{args.checkpoint.parent.parent.name}/{args.checkpoint.stem}"
+    run = args.run_name or (
+        f"{args.checkpoint.parent.parent.parent.name}/{args.checkpoint.parent.parent.name}/{args.checkpoint.stem}"
+    )
     dims_label = "" if args.task_dims == ":" else f" task_dims={args.task_dims}"
     key = f"{run} reward_decoder_weight={args.reward_decoder_weight}{dims_label}"
     write_result(args.out, {"env": args.env, "curve": curve}, args, key=key)
