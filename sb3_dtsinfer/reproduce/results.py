@@ -171,8 +171,8 @@ def load_result(out: Path, spec: RunSpec) -> RunResult | None:
     except (ValueError, KeyError, TypeError) as error:  # json.JSONDecodeError is a ValueError
         print(f"{path} is unreadable ({error}): the run is done again")
         return None
-    readouts = logged_task_readouts(path.parent / TRAIN_LOG, result.steps, result.curve.timesteps)
-    if result.task_readouts is None and readouts:
+    if result.task_readouts is None:
+        readouts = logged_task_readouts(path.parent / TRAIN_LOG, result.steps, result.curve.timesteps)
         result = replace(result, task_readouts=readouts)
     return result
 
@@ -194,7 +194,7 @@ def logged_task_readouts(path: Path, steps: int, evaluation_steps: list[int]) ->
     if not path.is_file() or not evaluation_steps:
         return None
     logged: list[tuple[int, float]] = []
-    readout = None
+    readout, steps_left = None, 0
     for line in path.read_text(errors="replace").splitlines():
         if match := _STEPS_LEFT_ROW.match(line):
             steps_left = int(match.group(1))
